@@ -14,8 +14,16 @@ W = product of the three. The node sets are
 Box boundary: a node index outside [0, m - 1] is folded onto the nearest boundary node
 (its weight is added there). For cell centres this is the mirror rule: the ghost centre at
 -h/2 is the image of the first centre at +h/2 in the wall x = 0. Along a face grid's normal
-the boundary faces lie on the walls, so a bead inside the box never needs a ghost face
-there. Consequences: the weights of a bead sum to 1 on every node set (no volume and no
+the boundary faces lie on the box faces, where the gas velocity is prescribed (walls,
+inflow plate) or set by the boundary condition, not by the coupled momentum balance; so a
+face grid's nodes are folded onto the first and last interior faces (index range
+[1, m - 2]; with one cell along that axis no interior face exists and the boundary faces are
+used). A bead within half a cell of a wall or of the inflow plate thus feels the gas velocity
+of the first interior face, and its whole drag reaction enters the gas there. Without this fold
+the share of a bead's drag weighted onto a boundary face would be lost to the boundary: the
+beads in the first half cell above the inflow plate would be carried by a drag the gas never
+pays for, and a fluidized bed 8 cells deep would show a pressure drop about 6% below its
+weight (tests/validation/test_bed_preparation.py, the U_mf ramp). Consequences: the weights of a bead sum to 1 on every node set (no volume and no
 momentum is lost at walls, beads outside the box included), a uniform bead density stays
 uniform up to the wall (the folded weight integrates to h like an interior one), and
 interpolation reproduces linear fields exactly wherever no folding happens (at least half a
@@ -53,9 +61,8 @@ physics/fluid/flow.py): DEM substeps with f_ext held; eps -> eps_old; :meth:`voi
 :meth:`couple` (beta, bv on the faces from the new bead state and u^n); gas step (u^{n+1},
 p^{n+1}); :meth:`interpolate` + :meth:`drag_frozen` (f_ext from u^{n+1}, p^{n+1} for the next
 DEM substeps; momentum-exact against the source the gas step used).
-Wall faces: the weights include the boundary faces (normal component on the walls and the
-inflow plate); there the gas velocity is prescribed, so the share of the drag source that
-lands on them is taken by the wall, not by the gas (a real momentum flux to the boundary).
+Boundary faces carry no drag (the fold above): the exchange is exact against the gas
+unknowns, in a closed box and through an inflow plate alike.
 
 Determinism: the scatters (voidage, spread) use float atomic adds, so the last bits of eps,
 beta and bv depend on the thread count and scheduling (DESIGN determinism policy: written
@@ -136,8 +143,13 @@ class Exchange:
         t = s - fl
         i = ti.cast(fl, ti.i32)
         top = ti.Vector(ti.static(self._nodes[nodes + 1])) - 1
-        i0 = ti.max(ti.min(i, top), 0)
-        i1 = ti.max(ti.min(i + 1, top), 0)
+        low = ti.Vector([0, 0, 0])
+        if ti.static(nodes >= 0 and self.shape[nodes] >= 2):
+            # a face grid along its normal: the interior faces only (module docstring)
+            top[nodes] -= 1
+            low[nodes] = 1
+        i0 = ti.max(ti.min(i, top), low)
+        i1 = ti.max(ti.min(i + 1, top), low)
         return i0, i1, t
 
     @ti.func

@@ -69,10 +69,9 @@ class Simulation:
         if getattr(self.model, "gas", None) is not None:
             grid, flow, exch = self.model.gas
             it, res = self.model.last_solve
-            p = grid.p.to_numpy()
             row.update(pressure_iterations=int(it), pressure_residual=float(res),
                        voidage_clamped=int(exch.clamped()),
-                       pressure_drop=float(p[:, :, 0].mean() - p[:, :, -1].mean()),
+                       pressure_drop=flow.pressure_drop(),
                        mean_voidage=float(grid.eps.to_numpy().mean()))
         return row
 

@@ -143,8 +143,9 @@ def test_linear_fields_interpolated_exactly(ex):
         fld.from_numpy(lin(axis, *_face_coords(axis)))
     g.eps.from_numpy(lin(3, *_cell_coords()))
     g.p.from_numpy(lin(4, *_cell_coords()))
-    # away from the walls: at least half a cell inside (cell-centred directions)
-    x = random_inside(rng, 300, [0.5 * h for h in H])
+    # away from the walls: at least one cell inside (half a cell would do for the cell-centred
+    # directions; along a face grid's normal the first cell is folded onto the first interior face)
+    x = random_inside(rng, 300, list(H))
     load(ex, x)
     ex.interpolate()
     n = len(x)
@@ -159,14 +160,19 @@ def test_linear_fields_interpolated_exactly(ex):
     ex.interpolate()
     gp = ex.gradp_p.to_numpy()[:n]
     np.testing.assert_allclose(gp, np.broadcast_to(a[4, 1:] * 300, gp.shape), rtol=1e-10)
-    # the normal component is exact right up to its own walls: u on x-walls, etc.
+    # within the first cell of a box face, the normal component is that of the first interior
+    # face (the fold of coupling/exchange.py: boundary faces carry no drag): exact at the
+    # bead's position moved onto that face's plane
     for axis in range(3):
         y = random_inside(rng, 100, [0.5 * h for h in H])
-        y[:50, axis] = rng.uniform(0, 0.5 * H[axis], 50)
-        y[50:, axis] = SIZE[axis] - rng.uniform(0, 0.5 * H[axis], 50)
+        y[:50, axis] = rng.uniform(0, H[axis], 50)
+        y[50:, axis] = SIZE[axis] - rng.uniform(0, H[axis], 50)
         load(ex, y)
         ex.interpolate()
-        np.testing.assert_allclose(ex.u_p.to_numpy()[:100, axis], lin(axis, *y.T), rtol=1e-12, atol=1e-12)
+        on_face = y.copy()
+        on_face[:50, axis] = H[axis]
+        on_face[50:, axis] = SIZE[axis] - H[axis]
+        np.testing.assert_allclose(ex.u_p.to_numpy()[:100, axis], lin(axis, *on_face.T), rtol=1e-12, atol=1e-12)
 
 
 def _random_state(ex, rng, n, spread_to_walls=True):

@@ -576,6 +576,18 @@ class FlowSolver:
         _max_div(g.eps, g.eps_old, g.u, g.v, g.w, *g.h, dt, self._out)
         return float(self._out[None])
 
+    def pressure_drop(self) -> float:
+        """p on the z- face minus p on the z+ face, Pa (what a manometer across the column reads,
+        the gas's own weight included). An open face holds p = 0 by its boundary condition; on
+        another face p is the mean over the nearest cell plane plus the gas's hydrostatic head
+        over the half cell between them, p_face = p_c -+ rho g_z h_z/2: no drag acts in that half
+        cell, the exchange folds it onto the first interior face (coupling/exchange.py)."""
+        pm = self.grid.p.to_numpy().mean(axis=(0, 1))
+        head = 0.5 * self.rho * self.gravity[2] * self.grid.h[2]
+        bottom = 0.0 if self.bc["z-"] == "open" else pm[0] - head
+        top = 0.0 if self.bc["z+"] == "open" else pm[-1] + head
+        return float(bottom - top)
+
     def boundary_flux(self, face: str) -> float:
         """Outward volumetric gas flux through a box face, sum eps_f u_n A_f, m^3/s."""
         if face not in FACES:
