@@ -24,8 +24,9 @@ tests/validation/test_accuracy_quick.py) does not touch RESULTS.md unless --resu
 Adding a case is one function: decorate ``def my_case(ctx) -> list[dict]`` with
 ``@register("name", title=..., knob=..., promised=...)``; it returns series made by
 :func:`series` (rows of setting, error, wall_s, particle_steps_per_s and any extra columns)
-and reads ``ctx.quick`` and ``ctx.precision`` to pick its settings. Cases still to come
-(issue 7): sphere drag (IB), ten Cate, crater.
+and reads ``ctx.quick`` and ``ctx.precision`` to pick its settings. ``full_only=True`` leaves a
+case out of quick mode (ten_cate, crater); ``f32_child=False`` leaves it out of the f32 child
+(crater: its runs are subprocesses of the CLI, and its f32 point is one of its own series).
 """
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -69,17 +71,22 @@ class Case:
     func: Callable
     notes: str = ""
     f32_quick: bool = True  # also run in the f32 child in quick mode (cheap compiles only)
+    full_only: bool = False  # not run in quick mode
+    f32_child: bool = True   # run in the f32 child at all (False: the case handles precision itself)
 
 
 CASES: dict[str, Case] = {}
 
 
-def register(name: str, title: str, knob: str, promised: str, notes: str = "", f32_quick: bool = True):
+def register(name: str, title: str, knob: str, promised: str, notes: str = "", f32_quick: bool = True,
+             full_only: bool = False, f32_child: bool = True):
     """Decorator: add ``func(ctx) -> list of series`` to CASES under name (report order = order
     of registration). f32_quick = False leaves the case out of the f32 child in quick mode (every
-    new grid compiles the flow solver again, several seconds each without a warm cache)."""
+    new grid compiles the flow solver again, several seconds each without a warm cache);
+    full_only = True leaves it out of quick mode altogether (run_cases skips it there);
+    f32_child = False leaves it out of the f32 child in every mode."""
     def deco(func):
-        CASES[name] = Case(name, title, knob, promised, func, notes, f32_quick)
+        CASES[name] = Case(name, title, knob, promised, func, notes, f32_quick, full_only, f32_child)
         return func
     return deco
 
@@ -90,6 +97,7 @@ class Context:
     precision: str
     log: Callable = print
     compile_s: dict = field(default_factory=dict)
+    threads: int | None = None  # CPU threads of this run (passed on to the cases' subprocesses)
 
 
 def series(label: str, knob: str, refine: str, promised, rows: list, unit: str = "",
@@ -349,14 +357,269 @@ def ergun(ctx: Context):
     return out
 
 
+# ------------------------------------------------------------------ (d) IB drag, fixed sphere
+def _f32_tolerance(tol: float) -> float:
+    """A pressure tolerance the f32 solve reaches: at least scene.load's F32_MIN_TOLERANCE."""
+    from dpib_taichi.scene.load import F32_MIN_TOLERANCE
+    return max(tol, F32_MIN_TOLERANCE)
+
+
+IB_RE = 50.0
+IB_RD = 0.5
+
+
+@register("ib_drag", title="Fixed sphere in uniform flow (immersed boundary) against Schiller-Naumann",
+          knob="sphere diameter per cell D/h", promised="none (immersed boundary with a calibrated "
+          "retraction r_d = 0.5: no clean order)",
+          notes="tests/ib_drag_case.py set-up, run through benchmarks/ib_drag_accuracy.py (run_row, "
+                "accuracy_series): a fixed sphere (D = 1 cm) at Re = 50 in a box 8 D x 8 D x 12.8 D "
+                "(free-slip side walls, uniform inflow U through a plate 4 D upstream of the centre, "
+                "open outflow), eps = 1, no beads, n_md = 3 forcing passes, markers retracted by "
+                "r_d h = 0.5 h; started from uniform flow and marched 8 D/U at the explicit limit of "
+                "flow_dt. The box is fixed in units of D, so D/h changes the resolution only. "
+                "Reference: Schiller-Naumann, C_D = (24/Re)(1 + 0.15 Re^0.687) = 1.538, a correlation "
+                "for the unbounded sphere (Clift, Grace & Weber's standard curve gives 1.574, 2.4% "
+                "higher; the 8 D box and the inflow plate confine the flow, which raises C_D: "
+                "benchmarks/ib_drag_accuracy.py --widths / --upstream measure it). Error: |C_D/C_SN - 1| "
+                "of C_D = 2 F_z/(rho U^2 pi D^2/4) after the last step (signed_error keeps the sign). "
+                "No order is promised: the retraction r_d was calibrated, it offsets the forcing "
+                "kernel's thickening of the sphere by a fixed fraction of h, so the error is a "
+                "difference of two resolution-dependent terms; the signed error can change sign "
+                "along D/h (at Re = 50 it did between D/h 5 and 8 with the ib.py of commit 1de5d3b, +3.2% "
+                "and -3.0%; the later full run in benchmarks/accuracy/ib_drag_re50.md is positive "
+                "throughout, +12.9%, +8.9%, +3.0%, +2.5% at D/h 4, 5, 8, 10), so |error| is not "
+                "monotone in general and the fitted order is no asymptotic rate. wall_s: the march after the "
+                "first step (the first step, with the build and the Taichi compile of the new grid, "
+                "is compile_s). Quick mode: D/h 4 and 5 only. f32 (full mode only): pressure tolerance 1e-5 "
+                "(scene.load's F32_MIN_TOLERANCE; 1e-6 in f64).", f32_quick=False)
+def ib_drag(ctx: Context):
+    import ib_drag_accuracy as ia
+    import ib_drag_case as case
+    re, rd = IB_RE, IB_RD
+    dhs = [4.0, 5.0] if ctx.quick else [4.0, 5.0, 8.0, 10.0]
+    t_end, length = case.T_END[re], case.LENGTH[re]
+    rows = []
+    compile_s = 0.0
+    tol = _f32_tolerance(1e-6) if ctx.precision == "f32" else 1e-6  # ib_drag_case.build's 1e-6
+    build = case.build
+    if tol != 1e-6:  # case.run has no tolerance argument: its build, with tol, for this case only
+        case.build = lambda *a, **k: build(*a, **dict(k, tol=tol))
+    try:
+        for dh in dhs:
+            r = ia.run_row(case, re, dh, rd, case.WIDTH, length, t_end, log=lambda *a: None)
+            compile_s += r["first_s"]
+            rows.append(r)
+            ctx.log(f"  Re = {re:g}, D/h = {dh:g}: C_D = {r['cd']:.4f} (SN {r['cd_sn']:.4f}), error "
+                    f"{r['error']:+.2%}, drift over the last D/U {r['drift_last_DU']:+.2%}, {r['steps']} "
+                    f"steps, march {r['march_s']:.1f} s, first step {r['first_s']:.1f} s")
+    finally:
+        case.build = build
+    ctx.compile_s["ib_drag"] = compile_s
+    s = ia.accuracy_series(rows, rd)
+    by_dh = {r["dh"]: r for r in rows}
+    for row in s["rows"]:  # the run's other columns, for the CSV
+        r = by_dh[row["setting"]]
+        row.update(re=re, rd=rd, cd_sn=r["cd_sn"], error_clift=r["error_clift"], steps=r["steps"],
+                   drift_last_DU=r["drift_last_DU"], slip=r["slip"], first_s=r["first_s"],
+                   box=f"{case.WIDTH:g} x {case.WIDTH:g} x {length:g} D", t_end_DU=t_end, tol=tol)
+    return [s]
+
+
+# ------------------------------------------------------------------ (e) ten Cate settling sphere
+TEN_CATE_DH = {5: (), 8: None}  # D/h -> scene overrides (None: tests/ten_cate_case.py FINE)
+
+
+@register("ten_cate", title="Settling sphere against experiment (ten Cate et al. 2002, E2 and E4)",
+          knob="sphere diameter per cell D/h", promised="none (comparison with an experiment; the "
+          "issue's bounds: 10% at D/h = 5, 5% at D/h = 8)",
+          notes="tests/ten_cate_case.py settle() (tests/validation/test_ten_cate.py has the set-up and "
+                "the why): a nylon sphere (15 mm, 1120 kg/m^3) released from rest in silicone oil in a "
+                "closed 100 x 100 x 160 mm tank, scenes/validation/ten_cate_E2.toml (Re 4.1) and "
+                "ten_cate_E4.toml (Re 32), free intruder, immersed boundary (n_md = 3, r_d = 0.5). "
+                "Reference: the measured peak settling velocity (PIV, ten Cate et al., Phys. Fluids 14 "
+                "(2002) 4012): E2 0.953 x 0.05992 = 0.05710 m/s, E4 0.955 x 0.12839 = 0.12261 m/s. "
+                "Error: |u_peak/u_exp - 1| with u_peak the largest downward speed sampled after every "
+                "flow step (signed_error keeps the sign). D/h 5: the scenes' 34 x 34 x 54 grid (D/h_eff "
+                "= 5.09, D over the geometric-mean cell size: the dh_eff column); 8: fluid.cells = "
+                "[54, 54, 86] (8.09). An experiment has its own uncertainty and the model has a time "
+                "error too (explicit coupling: 1.5% for E2 at the scene's flow step), so no order is "
+                "promised; passed_peak says whether the speed had fallen again by the end time. "
+                "wall_s: the whole run (model build from the cache included); compile_s: a 0.05 s "
+                "warm-up run per grid. Full mode only. f32: time.precision = \"f32\" and fluid.tolerance = "
+                "1e-5 (the scenes' 1e-6 is below the f32 floor).", f32_quick=False, full_only=True)
+def ten_cate(ctx: Context):
+    import ten_cate_case as tc
+
+    from dpib_taichi.scene.load import load_scene
+    compile_s = 0.0
+    out = []
+    grids = {dh: (tc.FINE if ov is None else ov) for dh, ov in TEN_CATE_DH.items()}
+    if ctx.precision == "f32":  # the scene as run (Taichi is f32 here); its 1e-6 is below the f32 floor
+        tol32 = _f32_tolerance(1e-6)
+        grids = {dh: tuple(ov) + ('time.precision="f32"', f"fluid.tolerance={tol32:g}")
+                 for dh, ov in grids.items()}
+    for dh, ov in grids.items():  # compile each grid once (model.build(reuse=True) keeps it)
+        t0 = time.perf_counter()
+        tc.settle("E2", tuple(ov) + ("time.end=0.05",))
+        compile_s += time.perf_counter() - t0
+    ctx.compile_s["ten_cate"] = compile_s
+    for exp, re_p in (("E2", 4.1), ("E4", 32)):
+        u_exp = tc.U_MAX[exp]
+        rows = []
+        for dh, ov in grids.items():
+            sc = load_scene(str(tc.scene_path(exp)), overrides=list(ov), place=False)
+            size, cells = sc.data["domain"]["size"], sc.data["fluid"]["cells"]
+            h_mean = float(np.prod([L / n for L, n in zip(size, cells)])) ** (1 / 3)
+            dh_eff = sc.data["intruder"]["diameter"] / h_mean
+            v, t, wall = tc.settle(exp, ov)
+            i = int(np.argmax(v))
+            err = float(v[i] / u_exp - 1.0)
+            rows.append(dict(setting=dh, error=abs(err), signed_error=err, wall_s=wall,
+                             particle_steps_per_s=None, u_peak=float(v[i]), u_exp=u_exp, t_peak=float(t[i]),
+                             passed_peak=bool(i < len(v) - 1 and v[-1] < v[i]), dh_eff=dh_eff,
+                             cells="x".join(map(str, cells)), flow_steps=len(v)))
+            ctx.log(f"  {exp}, D/h = {dh} ({dh_eff:.2f}): u_peak = {v[i]:.5f} m/s at t = {t[i]:.3f} s, "
+                    f"measured {u_exp:.5f}, error {err:+.2%}, {wall:.1f} s")
+        out.append(series(f"|u_peak/u_exp - 1|, {exp} (Re {re_p:g})", "D/h", "up", None, rows))
+    return out
+
+
+# ------------------------------------------------------------------ (f) crater self-convergence
+CRATER_SCENE = os.path.join(ROOT, "scenes", "crater.toml")
+CRATER_END = 0.06   # s: the intruder has stopped (t_stop ~ 20 ms after contact at 1 m/s)
+CRATER_STEPS = [10, 20, 40]  # time.dem_steps_per_collision (20: the scene's default)
+CRATER_CELLS = [12, 16]      # fluid.cells per direction (16: the scene's)
+CRATER_TIMEOUT = 3 * 3600
+
+
+def crater_point(out_dir: str, steps: int = 20, cells: int = 16, precision: str = "f64",
+                 end: float = CRATER_END, threads=None, overrides=(), timeout=CRATER_TIMEOUT) -> dict:
+    """One run of scenes/crater.toml through the CLI (a subprocess: its own Taichi precision),
+    to end, written to out_dir/run.h5 and analysed with dpib_taichi.analysis.analyse_run.
+
+    The [render] section cannot be removed by --set, so its interval is set beyond the end time
+    (two frames, start and end; the renderer's time is hook time, not in wall_seconds); plots off,
+    one snapshot at the end. The bed comes from the CLI's cache (dpib_taichi/bedcache.py; the
+    first run of a new code version prepares it). Returns final_depth (m), t_stop (s from
+    contact), wall_s (the run file's wall_seconds: stepping only), steps, beads,
+    particle_steps_per_s (beads x steps / wall_seconds), compile_s, status and the summary.
+    """
+    import h5py
+
+    from dpib_taichi.analysis import analyse_run
+    sets = [f"time.dem_steps_per_collision={int(steps)}", f"fluid.cells=[{cells},{cells},{cells}]",
+            f'time.precision="{precision}"', f"time.end={end!r}", f"render.interval={10 * end:g}",
+            "output.plots=false", f"output.snapshot_interval={end!r}", *overrides]
+    cmd = [sys.executable, "-m", "dpib_taichi", "run", CRATER_SCENE, "--out", out_dir, "--force", "--quiet"]
+    for s_ in sets:
+        cmd += ["--set", s_]
+    if threads:
+        cmd += ["--threads", str(threads)]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT,
+                          env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
+    process_s = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"crater run failed (rc {proc.returncode}): {' '.join(cmd)}\n"
+                           f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    path = os.path.join(out_dir, "run.h5")
+    with h5py.File(path, "r") as f:
+        a = f.attrs
+        wall = float(a["wall_seconds"])
+        n_steps = int(a["steps"])
+        beads = int(a["derived.n_beads"])
+        info = dict(compile_s=float(a.get("compile_seconds", float("nan"))),
+                    hook_s=float(a.get("hook_seconds", float("nan"))), status=str(a.get("status", "?")),
+                    dt=float(a.get("derived.dt", float("nan"))))
+    _k, summ = analyse_run(path)
+    return dict(steps_per_tc=steps, cells=cells, precision=precision, end=end, final_depth=summ["final_depth"],
+                t_stop=summ["t_stop"], wall_s=wall, steps=n_steps, beads=beads,
+                particle_steps_per_s=beads * n_steps / wall if wall > 0 else float("nan"),
+                process_s=process_s, summary=summ, **info)
+
+
+@register("crater", title="Crater scene (README), self-convergence of final depth and stopping time",
+          knob="DEM steps per collision time; gas cells per direction; float bits",
+          promised="none asserted; self-convergence (a first-order-in-dt observable is expected once "
+          "the contact-force integration error is below the bed's sensitivity)",
+          notes="scenes/crater.toml: a 12 mm glass sphere at 1 m/s into the cached bed of about 47,000 "
+                "1 mm glass beads (scenes/crater_bed.toml, prepared once by the CLI, "
+                "dpib_taichi/bedcache.py) in still air, run to t = 0.06 s through `python -m dpib_taichi "
+                "run` (one subprocess per point) and analysed with dpib_taichi.analysis.analyse_run: "
+                "final depth (summary final_depth) and stopping time (t_stop, from contact). There is "
+                "no reference solution: every error is relative to the finest run of its series, "
+                "|x/x_ref - 1| (signed_error keeps the sign; the reference row has error None): "
+                "time.dem_steps_per_collision 10 and 20 against 40 (16^3 gas cells, f64); fluid.cells "
+                "12^3 against 16^3 (t_c/20, f64); time.precision f32 (setting 32) against f64 (64), "
+                "t_c/20 and 16^3 (the scene's defaults; that run is shared by the three series; the f32 "
+                "run's pressure tolerance is its default 1e-5, 1e-8 in f64, so that difference is in "
+                "the f32 error too). So "
+                "a small error says the observable has converged in that knob to within the error, "
+                "not that it agrees with an experiment. wall_s: the run file's wall_seconds "
+                "(stepping; compilation and the renderer's two frames excluded); "
+                "particle_steps_per_s: beads x DEM steps / wall_seconds. Full mode only; the case "
+                "sets its own precision (not run in the f32 child).",
+          f32_quick=False, full_only=True, f32_child=False)
+def crater(ctx: Context):
+    runs = {}
+    base = tempfile.mkdtemp(prefix="dpib_accuracy_crater_")
+    plan = [(s, 16, "f64") for s in CRATER_STEPS] + [(20, c, "f64") for c in CRATER_CELLS if c != 16] \
+        + [(20, 16, "f32")]
+    for steps, cells, prec in plan:
+        out = os.path.join(base, f"steps{steps}_cells{cells}_{prec}")
+        r = crater_point(out, steps, cells, prec, threads=ctx.threads)
+        runs[steps, cells, prec] = r
+        ctx.log(f"  t_c/{steps}, {cells}^3 cells, {prec}: final depth {r['final_depth'] * 1e3:.4f} mm, "
+                f"t_stop {r['t_stop'] * 1e3:.3f} ms, {r['steps']} steps, {r['wall_s']:.1f} s "
+                f"({r['particle_steps_per_s']:.3g} particle-steps/s), status {r['status']}")
+    ctx.compile_s["crater"] = sum(r["compile_s"] for r in runs.values() if math.isfinite(r["compile_s"]))
+
+    def rows(keys, ref, setting):
+        out = {}
+        for q in ("final_depth", "t_stop"):
+            x_ref = runs[ref][q]
+            rr = []
+            for k in keys:
+                r = runs[k]
+                err = None if k == ref else float(r[q] / x_ref - 1.0)
+                rr.append(dict(setting=setting(k), error=None if err is None else abs(err), signed_error=err,
+                               wall_s=r["wall_s"], particle_steps_per_s=r["particle_steps_per_s"],
+                               value=r[q], reference_value=x_ref, steps_per_tc=k[0], cells=k[1],
+                               precision_run=k[2],
+                               steps=r["steps"], beads=r["beads"], dt_s=r["dt"], compile_s=r["compile_s"],
+                               status=r["status"]))
+            out[q] = rr
+        return out
+
+    what = {"final_depth": "final depth", "t_stop": "stopping time"}
+    by_steps = rows([(s, 16, "f64") for s in CRATER_STEPS], (max(CRATER_STEPS), 16, "f64"), lambda k: k[0])
+    by_cells = rows([(20, c, "f64") for c in CRATER_CELLS], (20, max(CRATER_CELLS), "f64"), lambda k: k[1])
+    by_prec = rows([(20, 16, "f32"), (20, 16, "f64")], (20, 16, "f64"), lambda k: 32 if k[2] == "f32" else 64)
+    out = []
+    for q in ("final_depth", "t_stop"):
+        out.append(series(f"{what[q]} vs steps per t_c (against t_c/{max(CRATER_STEPS)})", "steps per t_c",
+                          "up", None, by_steps[q]))
+    for q in ("final_depth", "t_stop"):
+        out.append(series(f"{what[q]} vs gas cells (against {max(CRATER_CELLS)}^3)", "cells per direction",
+                          "up", None, by_cells[q]))
+    for q in ("final_depth", "t_stop"):
+        out.append(series(f"{what[q]}, f32 against f64", "float bits", "up", None, by_prec[q], fit=False))
+    shutil.rmtree(base, ignore_errors=True)
+    return out
+
+
 # ------------------------------------------------------------------ running
-def run_cases(quick: bool, precision: str, names=None, log=print) -> dict:
+def run_cases(quick: bool, precision: str, names=None, log=print, threads=None) -> dict:
     """Run the named cases (default: all) in this process at the current Taichi precision;
-    returns {"precision", "quick", "compile_s", "cases": {name: [series, ...]}, "wall_s"}."""
-    ctx = Context(quick=quick, precision=precision, log=log)
+    returns {"precision", "quick", "compile_s", "cases": {name: [series, ...]}, "wall_s"}.
+    In quick mode the full_only cases are skipped (also when named)."""
+    ctx = Context(quick=quick, precision=precision, log=log, threads=threads)
     out = {}
     wall = {}
     for name in names or list(CASES):
+        if quick and CASES[name].full_only:
+            log(f"[{precision}] {name}: full mode only, skipped")
+            continue
         log(f"[{precision}] {name}")
         t0 = time.perf_counter()
         out[name] = CASES[name].func(ctx)
@@ -369,9 +632,12 @@ def run_cases(quick: bool, precision: str, names=None, log=print) -> dict:
 
 
 def f32_names(quick: bool, names=None) -> list:
-    """The cases the f32 child runs: all in full mode, those with f32_quick in quick mode."""
+    """The cases the f32 child runs: those with f32_child; in quick mode only those with
+    f32_quick and not full_only. May be empty (then run no child: run_subprocess with no
+    names runs every case)."""
     names = list(names or CASES)
-    return [n for n in names if not quick or CASES[n].f32_quick]
+    return [n for n in names if CASES[n].f32_child
+            and (not quick or (CASES[n].f32_quick and not CASES[n].full_only))]
 
 
 def run_subprocess(precision: str, quick: bool, names=None, threads=None, arch="cpu",
@@ -663,15 +929,19 @@ def main(argv=None):
         args.quick = "--quick" in argv
     else:
         backend.init(args.arch, args.precision, threads=args.threads)
-        res = run_cases(args.quick, args.precision, args.cases, log=lambda *a: print(*a, flush=True))
+        res = run_cases(args.quick, args.precision, args.cases, log=lambda *a: print(*a, flush=True),
+                        threads=args.threads)
         if args.json_out:
             with open(args.json_out, "w") as fh:
                 json.dump(_jsonable(res), fh)
             return 0
         results = [json.loads(json.dumps(_jsonable(res)))]
-        if not args.no_f32 and args.precision == "f64":
-            results.append(run_subprocess("f32", args.quick, f32_names(args.quick, args.cases), args.threads,
-                                          args.arch, log=lambda *a: print(*a, flush=True)))
+        child = f32_names(args.quick, args.cases)
+        if not args.no_f32 and args.precision == "f64" and child:
+            # full mode: ib_drag and ten_cate alone take 15-20 min per precision on 2 cores
+            results.append(run_subprocess("f32", args.quick, child, args.threads, args.arch,
+                                          timeout=1800 if args.quick else 4 * 3600,
+                                          log=lambda *a: print(*a, flush=True)))
         total = time.perf_counter() - t_start
         stamp = {}
         os.makedirs(out_dir, exist_ok=True)

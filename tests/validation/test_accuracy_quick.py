@@ -10,9 +10,11 @@ Tolerances on the order come from what each method promises (its docstring and v
 test), not from the measured values; each test names its reference and its tolerance.
 Measured (2-core CPU, f64): binary collision e_n 1.91 / 1.94, t_c 2.01 / 2.00 (bead-bead /
 bead-wall); Poisson 2.01 (max), 2.03 (RMS); channel 2.00; Ergun -0.80% / -2.17% (layer mean,
-3 / 2 mm), -3.25% / -2.22% (core). Time: about 20 s with Taichi's offline cache warm, 87 s
-from a cold cache on the shared 2-core machine (46 s of CPU; most of it compiling the five
-gas grids, which no two solver objects share).
+3 / 2 mm), -3.25% / -2.22% (core); IB drag at Re = 50 +12.9% / +8.9% (D/h 4 / 5). Time: about
+20 s with Taichi's offline cache warm, 87 s from a cold cache on the shared 2-core machine (46 s
+of CPU; most of it compiling the five gas grids, which no two solver objects share), plus about
+40 s for the IB drag case (two marches of 8 D/U, 31 s of them marching). The full-mode-only
+cases (ten_cate, crater) are skipped in quick mode.
 """
 import importlib.util
 import math
@@ -111,6 +113,29 @@ def test_ergun_bounded_and_tolerance_free(f64):
         d = [r["dPdL"] for r in s["rows"]]
         print(f"{s['label']}: dP/L {d}, errors {[r['signed_error'] for r in s['rows']]}")
         assert len(d) >= 2 and max(d) / min(d) - 1 < 1e-3, d
+
+
+def test_ib_drag_within_issue_bound(f64):
+    """Reference: Schiller-Naumann, C_D = (24/Re)(1 + 0.15 Re^0.687) = 1.538 at Re = 50; the
+    fixed sphere of tests/ib_drag_case.py in an 8 D x 8 D x 12.8 D box, r_d = 0.5, 8 D/U from
+    uniform flow. No order is promised (the retraction is calibrated; the signed error can
+    change sign along D/h), so what is asserted is issue 4's criterion at its resolution,
+    |C_D/C_SN - 1| < 10% at D/h = 5, and that the error at D/h = 5 is below the one at D/h = 4
+    (measured +12.9% at D/h 4, +8.9% at D/h 5)."""
+    (s,) = _series(f64, "ib_drag", "|C_D/C_SN - 1|, Re = 50")
+    err = {r["setting"]: r["error"] for r in s["rows"]}
+    print(f"ib_drag: signed errors {[(r['setting'], r['signed_error']) for r in s['rows']]}")
+    assert sorted(err) == [4.0, 5.0], err
+    assert err[5.0] < 0.10, err
+    assert err[5.0] < err[4.0], err
+
+
+def test_full_only_cases_skipped(f64):
+    """ten_cate and crater (minutes per run) are full mode only: quick mode returns no series."""
+    for name, case in acc.CASES.items():
+        assert (name in f64["cases"]) == (not case.full_only), name
+    assert acc.CASES["ten_cate"].full_only and acc.CASES["crater"].full_only
+    assert not set(acc.f32_names(True)) & {"ib_drag", "ten_cate", "crater"}
 
 
 @pytest.mark.parametrize("case", ["binary_collision", "poisson"])

@@ -34,57 +34,31 @@ The asserted C_D are the 8 D values, uncorrected: every correction lowers them.
 Measured on the 2-core CPU (f64), see MEASURED below. r_d = 0.5 was chosen at Re = 10; CI
 runs Re = 50 (38 s), an independent check; Re = 1 (also independent), Re = 10 (the calibration
 point) and the confinement study are marked slow (pytest -m slow).
-"""
-import math
-import time
 
+D/h = 10 (issue 4; slow, test_drag_dh10): the same box at twice the resolution, r_d = 0.5,
+within 5% after a measured confinement correction (see CONFINEMENT below). The set-up lives in
+tests/ib_drag_case.py, shared with benchmarks/ib_drag_accuracy.py (C_D against D/h = 4, 5, 8,
+10 and run time: benchmarks/RESULTS.md, "IB drag: error against D/h and run time").
+"""
 import pytest
 
-from dpib_taichi.coupling.ib import IBCoupler
-from dpib_taichi.physics.fluid.flow import FlowSolver, flow_dt
-from dpib_taichi.physics.fluid.grid import Grid
-from dpib_taichi.physics.intruder import Intruder
+import ib_drag_case as case  # tests/ib_drag_case.py: the set-up, shared with benchmarks/
+from ib_drag_case import D, H, N_MD, RD, RHO, U, schiller_naumann  # noqa: F401
 
-D = 0.01
-H = D / 5
-U = 1.0
-RHO = 1.0
-N_MD = 3
-RD = 0.5
 TOL = 0.10
 
 # measured C_D (40 x 40 x nz box, 8 D wide), wall time of the run (2-core CPU, compile included)
 # (slow test_confinement_re10: 94 s; C_D 4.384 vs 4.353)
-MEASURED = {1: (29.43, "106 s"), 10: (4.384, "33 s"), 50: (1.588, "38 s")}
+# (Re = 50: 1.588 before the advection change of commit 4f006b1, which stopped upwinding the
+# free stream at cell Peclet 10: now +8.9%; benchmarks/accuracy/ib_drag_re50.md)
+MEASURED = {1: (29.43, "106 s"), 10: (4.383, "33 s"), 50: (1.676, "38 s")}
 
 
-def schiller_naumann(re):
-    return 24.0 / re * (1.0 + 0.15 * re ** 0.687)
-
-
-def sphere_drag(re, cells=(40, 40, 56), t_end=5.0, z_c=4.0):
+def sphere_drag(re, cells=(40, 40, 56), t_end=5.0, z_c=4.0, dh=5.0, rd=RD):
     """March the fixed-sphere flow to t_end D/U; returns (C_D history, steps per D/U, wall s)."""
-    t0 = time.perf_counter()
-    mu = RHO * U * D / re
-    size = tuple(n * H for n in cells)
-    grid = Grid(cells, size, ib=True)
-    flow = FlowSolver(grid, RHO, mu, gravity=(0.0, 0.0, 0.0), walls=("x-", "x+", "y-", "y+"),
-                      inflow=U, solver="mgpcg", tol=1e-6, free_slip=True)
-    body = Intruder(D, 2500.0, (size[0] / 2, size[1] / 2, z_c * D), mode="fixed",
-                    gravity=(0.0, 0.0, 0.0))
-    ib = IBCoupler(grid, flow, body, RHO, n_md=N_MD, retraction=RD)
-    flow.set_uniform((0.0, 0.0, U))
-    dt = flow_dt(grid, 1.5 * U, RHO, mu, cfl=0.5)["dt"]
-    n = int(math.ceil(t_end * D / U / dt))
-    q = 0.5 * RHO * U * U * math.pi * D * D / 4.0
-    hist = []
-    t = 0.0
-    for _ in range(n):
-        F, _T = ib.step(dt, t)
-        t += dt
-        hist.append(F[2] / q)
-    assert ib.max_slip() < 0.05 * U  # no-slip held after the projection (measured 3%)
-    return hist, (D / U) / dt, time.perf_counter() - t0
+    r = case.run(re, cells=cells, t_end=t_end, z_c=z_c, dh=dh, rd=rd)
+    assert r["slip"] < 0.05 * U  # no-slip held after the projection (measured 3%)
+    return r["hist"], r["per_unit"], r["wall_s"]
 
 
 def _check(re, hist, per_unit):
@@ -125,3 +99,60 @@ def test_drag_re50():
     hist, per, wall = sphere_drag(50.0, cells=(40, 40, 64), t_end=8.0)
     ratio = _check(50.0, hist, per)
     print(f"Re = 50: C_D = {hist[-1]:.4f}, ratio {ratio:.4f}, {wall:.1f} s")
+
+
+# ---------------------------------------------------------------- D/h = 10 (issue 4, slow)
+# The same box at twice the resolution: 80 x 80 x 112 cells (Re = 50: 80 x 80 x 128), r_d = 0.5,
+# t_end as above; within 5% of Schiller-Naumann after a confinement correction the test
+# measures itself.
+# Confinement. The test box is confined twice: by the side walls (8 D) and by the inflow plate
+# 4 D upstream of the sphere (uniform w, no tangential slip). Both raise C_D. The factor
+#     f = C(16 D wide, plate 8 D upstream) / C(8 D wide, plate 4 D upstream)
+# is measured at D/h = 4 (the same length behind the sphere; steady at t = 10 D/U; Re = 50
+# keeps a ~0.5% oscillation, so both are the mean over t = 10-20 D/U) and applied at D/h = 10
+# (assumed independent of D/h: the D/h = 5 width study of the module docstring gave the same
+# +4% and +1.1% as D/h = 4). Width and plate studies apart (benchmarks/accuracy/
+# ib_drag_confinement_*, ib_drag_upstream_*; `python benchmarks/ib_drag_accuracy.py --help`):
+# Re = 1: the walls +4.2% over the width-extrapolated value, the plate +3.2%; Re = 10: +1.0% and
+# +1.8%; Re = 50: about +0.4% and +1.6%. The 16 D box is itself slightly confined (the fits put
+# it within about 0.6% of unbounded at Re = 1), so the corrected C_D is still an upper bound.
+# The downstream length does not matter (+2 D behind the sphere: +0.01% at Re = 1).
+TOL_DH10 = 0.05
+CONF_T_END = {1.0: 10.0, 10.0: 10.0, 50.0: 20.0}
+
+
+def confinement_factor(re):
+    """f = C(16 D, plate 8 D) / C(8 D, plate 4 D) at D/h = 4 (the comment above)."""
+    t_end = CONF_T_END[re]
+    length = case.LENGTH[re]
+    narrow = case.run(re, cells=case.box_cells(4.0, length=length), t_end=t_end, dh=4.0)
+    wide = case.run(re, cells=case.box_cells(4.0, width=16.0, length=length + 4.0), t_end=t_end,
+                    z_c=8.0, dh=4.0)
+
+    def value(r):
+        if t_end < 16.0:
+            return r["cd"]
+        return float(sum(r["hist"][len(r["hist"]) // 2:]) / (len(r["hist"]) - len(r["hist"]) // 2))
+
+    f = value(wide) / value(narrow)
+    print(f"Re = {re:g}: confinement factor {f:.4f} = {value(wide):.4f} / {value(narrow):.4f} "
+          f"({narrow['wall_s'] + wide['wall_s']:.0f} s)")
+    assert f < 1.0  # both confinements raise C_D
+    return f
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("re", [1.0, 10.0, 50.0])
+def test_drag_dh10(re):
+    """D/h = 10 in the 8 D box: C_D (confinement-corrected) within 5% of Schiller-Naumann."""
+    factor = confinement_factor(re)
+    cells = case.box_cells(10.0, length=case.LENGTH[re])
+    hist, per, wall = sphere_drag(re, cells=cells, t_end=case.T_END[re], dh=10.0)
+    cd = hist[-1]
+    # steady: under 1% change over the last D/U
+    assert abs(cd - hist[-1 - int(per)]) < 0.01 * cd, (hist[-1 - int(per)], cd)
+    ref = schiller_naumann(re)
+    corrected = cd * factor
+    print(f"Re = {re:g}, D/h = 10: C_D = {cd:.4f} (ratio {cd / ref:.4f}), confinement-corrected "
+          f"{corrected:.4f} (ratio {corrected / ref:.4f}), {wall:.1f} s")
+    assert abs(corrected / ref - 1.0) < TOL_DH10, (re, cd, corrected, ref)

@@ -38,38 +38,14 @@ the sphere's 0.121 (at t = 0.81 s, from cell-centre velocities: 23 cells at r/R 
 above the limit, sum a^2 dt/nu up to 2.65),
 and the peak is 1.0% below the 0.12255 m/s (-0.05%) of central differences everywhere.
 """
-import time
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from dpib_taichi import model as model_mod
-from dpib_taichi.scene.load import load_scene
+from ten_cate_case import FINE, SCENES, U_MAX, settle  # noqa: F401  (tests/ten_cate_case.py)
 
-SCENES = Path(__file__).resolve().parents[2] / "scenes" / "validation"
-U_MAX = {"E2": 0.953 * 0.05992, "E4": 0.955 * 0.12839}  # measured peaks, m/s (ten Cate et al. 2002)
-FINE = ("fluid.cells=[54,54,86]",)  # D/h = 8.09 (h = 1.852 x 1.852 x 1.860 mm)
 # measured u_peak (m/s) and the wall time of the run (2-core CPU, compile included)
 MEASURED = {("E2", 5): (0.05954, "45 s"), ("E4", 5): (0.12134, "23 s"),
             ("E2", 8): (0.05959, "260 s"), ("E4", 8): (0.12563, "158 s")}
-
-
-def settle(case: str, overrides=()):
-    """Run the scene to its end time; returns (downward speed after each flow step, m/s, times,
-    wall seconds)."""
-    t0 = time.perf_counter()
-    sc = load_scene(str(SCENES / f"ten_cate_{case}.toml"), overrides=list(overrides))
-    m = model_mod.build(sc, reuse=True)
-    m.start()
-    n_sub = m.n_sub
-    speed, times = [], []
-    for s in range(sc.derived["end_steps"]):
-        m.step()
-        if (s + 1) % n_sub == 0:
-            speed.append(-m.body.state()["velocity"][2])
-            times.append(m.time)
-    return np.asarray(speed), np.asarray(times), time.perf_counter() - t0
 
 
 def _check(case, tol, overrides=()):
