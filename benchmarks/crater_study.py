@@ -9,6 +9,9 @@ Parts (each a `dpib sweep`, so finished points are skipped when run again):
   stiffness  contact.k_n = 100, 200, 400, 800 N/m at 2 m/s (the paper's study used 2 m/s),
              the DEM step following t_c (t_c/20)
 --quick runs two stiffnesses only (100 and 400 N/m).
+--deep runs the speed sweep of scenes/study/crater_deep.toml instead (a bed 3 D deep, k_n = 400 N/m:
+the paper's dimensionless stiffness with 1 mm beads), checks the trends on it and writes
+benchmarks/crater_deep.md; it needs about 4x the README scene's time per point.
 
 It then checks the issue's trends (final depth rising and concave in v0; stopping time falling
 with v0 above about 1 m/s; the intruder at rest above the floor at the end; gas-to-contact
@@ -67,10 +70,19 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "runs" / "crater_study"))
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--deep", action="store_true")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     speeds = [0.5, 1.0, 1.5, 2.0]
+    if args.deep:
+        vlist = "[" + ",".join(f"{v:g}" for v in speeds) + "]"
+        rows = sweep(ROOT / "scenes" / "study" / "crater_deep.toml", out / "deep",
+                     [f"intruder.velocity={vlist}"], [], args.jobs)
+        text = trend_report(rows)
+        (ROOT / "benchmarks" / "crater_deep.md").write_text(text)
+        print(text)
+        return 0
     stiff = [100.0, 400.0] if args.quick else [100.0, 200.0, 400.0, 800.0]
     vlist = "[" + ",".join(f"{v:g}" for v in speeds) + "]"
     rows = sweep(SCENE, out / "speeds", [f"intruder.velocity={vlist}"], ["render.interval=0.01"], args.jobs)
@@ -82,6 +94,41 @@ def main(argv=None) -> int:
                 ["intruder.velocity=2.0", "render.interval=0.01"], args.jobs)
     write_report(rows, nog, stf, speeds, stiff, out)
     return 0
+
+
+def trend_report(rows) -> str:
+    """The issue's trend checks on a speed sweep's summary rows (sorted by v0): final depth
+    rising with v0 and concave in v0 (every second divided difference negative), stopping time
+    falling with v0 from about 1 m/s on, the intruder at rest (|v| < 1 cm/s) before the end and
+    above the floor, the gas-to-contact impulse ratio below 10%. Returns markdown."""
+    rows = sorted(rows, key=lambda r: abs(num(r, "v0")))
+    v = [abs(num(r, "v0")) for r in rows]
+    d = [num(r, "final_depth") for r in rows]
+    ts = [num(r, "t_stop") for r in rows]
+    lines = ["| v0 (m/s) | status | final depth (mm) | t_stop (ms) | at rest from (ms) | floor clearance (mm) | "
+             "gas/contact impulse | max overlap (d) | wall s |", "|---|---|---|---|---|---|---|---|---|"]
+    clear = []
+    for r, vi, di, ti in zip(rows, v, d, ts):
+        c = num(r, "bed_surface") - di  # the sphere's bottom above the floor
+        clear.append(c)
+        lines.append(f"| {vi:.2f} | {r.get('status', '')} | {1e3 * di:.2f} | {1e3 * ti:.1f} | {1e3 * num(r, 't_rest'):.1f} | {1e3 * c:.1f} | "
+                     f"{num(r, 'impulse_ratio'):.3g} | {num(r, 'max_overlap'):.3f} | {num(r, 'wall_seconds'):.0f} |")
+    slopes = [(d[i + 1] - d[i]) / (v[i + 1] - v[i]) for i in range(len(v) - 1)]
+    curv = [(slopes[i + 1] - slopes[i]) / (0.5 * (v[i + 2] - v[i])) for i in range(len(slopes) - 1)]
+    fast = [i for i in range(len(v)) if v[i] >= 0.95]
+    checks = [
+        ("final depth rises with v0", all(x > 0 for x in slopes), ", ".join(f"{1e3 * x:.2f}" for x in slopes) + " mm per m/s"),
+        ("final depth concave in v0", all(x < 0 for x in curv), ", ".join(f"{1e3 * x:.2f}" for x in curv) + " mm per (m/s)^2"),
+        ("t_stop falls with v0 from 1 m/s", all(ts[j] > ts[k] for j, k in zip(fast, fast[1:])),
+         ", ".join(f"{1e3 * ts[i]:.1f}" for i in fast) + " ms"),
+        ("at rest before the end", all(math.isfinite(num(r, "t_rest")) for r in rows), ""),
+        ("above the floor", all(c > 0 for c in clear), f"least clearance {1e3 * min(clear):.1f} mm"),
+        ("gas/contact impulse < 10%", all(num(r, "impulse_ratio") < 0.1 for r in rows),
+         f"largest {max(num(r, 'impulse_ratio') for r in rows):.3g}"),
+    ]
+    lines += ["", "| trend (issue 6) | holds | values |", "|---|---|---|"]
+    lines += [f"| {name} | {'yes' if ok else 'NO'} | {val} |" for name, ok, val in checks]
+    return "\n".join(lines) + "\n"
 
 
 def write_report(rows, nog, stf, speeds, stiff, out: Path):

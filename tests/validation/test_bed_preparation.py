@@ -5,11 +5,27 @@ flat to within one bead diameter (range of the per-column bed tops), with an int
 fraction in [0.58, 0.64] (Xu et al. 2013 report about 0.62 for their fluidized-then-settled
 bed of 0.5 mm glass). The bed file is read back through `particles.from`.
 Scene: scenes/bed_small.toml (1,500 beads, 6 x 6 mm, 0.3 m/s then a ramp to zero).
+
+Minimum fluidization (issue 3), on a bed of its own (12 x 12 mm, about 9 mm deep, prepared the
+same way; the 6 mm box here is too narrow: its loose wall layers let the gas through at 52% of
+Ergun's interior resistance, U_mf +54%): the inflow then ramps from 0 to 0.35 m/s. Reference:
+once fluidized, the pressure drop across the bed carries the beads'
+buoyant weight, dP - rho_g g L_z = sum V_p (rho_p - rho_g) g / A (momentum balance of the whole
+column, wall shear neglected), within 5%; and the superficial velocity where it levels off
+(the fixed-bed branch, fitted as a U + b U^2 below 60% of the plateau, meets the plateau: the
+construction of Kunii & Levenspiel 1991, ch. 3) within 15% of the Wen & Yu (1966) correlation
+Re_mf = sqrt(33.7^2 + 0.0408 Ar) - 33.7, U_mf = 0.188 m/s for 0.5 mm glass in air.
+Asserted: the level-off value (the largest dP of the ramp: the bed lifts there) within 5% of the
+weight, measured +3.1%. Not asserted: the Wen-Yu U_mf, measured 0.2277 m/s = +21% (see the test's
+comments: the box is too narrow for the reference; issue 3 keeps it open).
 """
+import contextlib
+import io
 import os
 
 import h5py
 import numpy as np
+import pytest
 
 from dpib_taichi import cli
 from dpib_taichi.scene import toml_text
@@ -18,12 +34,23 @@ from dpib_taichi.scene.load import load_scene
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def test_prepare_small_bed(tmp_path, capsys):
-    out = tmp_path / "bed"
-    rc = cli.main(["prepare", os.path.join(ROOT, "scenes", "bed_small.toml"), "--out", str(out), "--quiet"])
+SCENE = os.path.join(ROOT, "scenes", "bed_small.toml")
+
+
+@pytest.fixture(scope="module")
+def prepared(tmp_path_factory):
+    """The small bed, prepared once for this module: its folder (bed.h5, run.h5)."""
+    out = tmp_path_factory.mktemp("prepared") / "bed"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = cli.main(["prepare", SCENE, "--out", str(out), "--quiet"])
+    print(buf.getvalue())
     assert rc == 0
-    report = capsys.readouterr().out
-    print(report)
+    return out
+
+
+def test_prepare_small_bed(prepared):
+    out = prepared
     with h5py.File(out / "bed.h5", "r") as f:
         phi = float(f.attrs["solid_fraction"])
         flat = float(f.attrs["flatness"])
@@ -38,10 +65,121 @@ def test_prepare_small_bed(tmp_path, capsys):
     assert flat < d
     assert 0.58 <= phi <= 0.64
     # the bed file feeds a new scene
-    text = open(os.path.join(ROOT, "scenes", "bed_small.toml")).read()
+    text = open(SCENE).read()
     data = toml_text.loads(text)
     data["particles"] = dict(density=2500.0, **{"from": str(out / "bed.h5")})
     # the bed's sampled mean diameter is a little above 0.5 mm: 1.5 mm cells would be under 3 d
     data["fluid"]["cells"] = [3, 3, 10]
     sc = load_scene(text=toml_text.dumps(data), name="from_bed")
     assert sc.beads.n == len(r)
+
+
+RHO_G, MU_G, G = 1.2, 1.8e-5, 9.81
+# The U_mf bed: 0.5 mm glass (sigma 0.02 mm) in a 12 x 12 mm box (24 d; 8 x 8 cells of 3 d), a bed
+# about 9 mm deep, prepared as dpib prepare does (poured through an upflow of 0.4 m/s, about
+# 2 U_mf, kept fluidized, ramped down to zero, settled), then 0 -> 0.35 m/s in 0.15 s (2.3 m/s^2;
+# the gas relaxes in about 4e-5 s). Walls without friction (contact.wall.friction = 0) and
+# free-slip for the gas: the reference neglects wall shear (a Janssen arch in an 18 d wide bed
+# would hold part of its weight). Why 24 d: the loose bead layers along the walls carry the gas
+# more easily, and a narrow box lifts the bed as a plug: in a 9 mm box (18 d) the prepared bed
+# (mean solid fraction 0.610, interior 0.630) leveled off at +6.9% of its weight, U_mf 0.2314
+# m/s (+22.5% of Wen-Yu); in this 12 mm box +3.1% and 0.2277 m/s (+20.6%), U_mf +18% of Ergun
+# at the bed's mean voidage (0.1929 m/s). 10 DEM steps per collision (neither the fixed-bed pressure
+# drop nor the weight depends on the collision resolution; halves the cost).
+# A bed POURED without a preparation (12 mm box, mean solid fraction 0.58; plateau read as the
+# median over the last 20% of the ramp, +1.1%): U_mf +30% of Wen-Yu: the model's U_mf is that of Ergun at the
+# bed's voidage (0.2455 vs 0.2465 m/s), and Wen-Yu's correlation corresponds to eps_mf ~ 0.39;
+# hence the prepared bed here, as in an experiment (U_mf is measured on a bed fluidized before).
+BOX_UMF = [0.012, 0.012, 0.027]
+CELLS_UMF = [8, 8, 18]
+U_PREP, U_END, T_RAMP = 0.4, 0.35, 0.15
+
+
+def wen_yu_umf(d, rho_p, rho_g=RHO_G, mu=MU_G, g=G):
+    """Wen & Yu (1966): Re_mf = sqrt(33.7^2 + 0.0408 Ar) - 33.7, Ar = d^3 rho_g (rho_p - rho_g) g / mu^2."""
+    ar = d ** 3 * rho_g * (rho_p - rho_g) * g / mu ** 2
+    return (np.sqrt(33.7 ** 2 + 0.0408 * ar) - 33.7) * mu / (rho_g * d)
+
+
+def ergun_umf(d, eps, rho_p, rho_g=RHO_G, mu=MU_G, g=G):
+    """U where Ergun's dP/L equals the buoyant bed weight per volume (1 - eps)(rho_p - rho_g) g."""
+    a = 150.0 * mu * (1.0 - eps) ** 2 / (eps ** 3 * d ** 2)
+    b = 1.75 * rho_g * (1.0 - eps) / (eps ** 3 * d)
+    w = (1.0 - eps) * (rho_p - rho_g) * g
+    return (-a + np.sqrt(a * a + 4.0 * b * w)) / (2.0 * b)
+
+
+def test_minimum_fluidization_ramp(tmp_path):
+    """dP levels off at the bed's buoyant weight per area (5%); U_mf against Wen-Yu is reported."""
+    assert abs(wen_yu_umf(5e-4, 2500.0) - 0.188) < 1e-3  # the issue's figure (0.1885)
+    data = toml_text.loads(open(SCENE).read())
+    data["name"] = "umf_bed"
+    data["domain"]["size"] = BOX_UMF
+    data["particles"] = {"diameter": 5e-4, "diameter_std": 2e-5, "density": 2500.0,
+                         "fill_height": 0.009, "seed": 5}
+    data["contact"]["wall"] = {"friction": 0.0}
+    data["fluid"]["cells"] = CELLS_UMF
+    data["fluid"]["side_walls"] = "free-slip"
+    data["fluid"]["inflow_velocity"] = [[0.0, U_PREP], [0.1, U_PREP], [0.3, 0.0]]
+    data["time"] = {"end": 0.35, "dem_steps_per_collision": 10}
+    prep = tmp_path / "umf_bed.toml"
+    prep.write_text(toml_text.dumps(data))
+    assert cli.main(["prepare", str(prep), "--out", str(tmp_path / "bed"), "--quiet"]) == 0
+    bed = tmp_path / "bed" / "bed.h5"
+    with h5py.File(bed, "r") as f:
+        r = np.asarray(f["snapshots/000000/particles/radius"])
+        v = np.asarray(f["snapshots/000000/particles/velocity"])
+        height = float(f.attrs["bed_height"])
+        phi_interior = float(f.attrs["solid_fraction"])
+    lx, ly, lz = BOX_UMF
+    volume = np.sum(4.0 / 3.0 * np.pi * r ** 3)
+    phi = volume / (lx * ly * height)
+    ref = wen_yu_umf(2.0 * r.mean(), 2500.0)
+    assert np.sqrt(np.mean(np.sum(v ** 2, axis=1))) < 0.01 * ref  # at rest (1% of the gas speed)
+
+    data["name"] = "umf_ramp"
+    data["particles"] = {"density": 2500.0, "from": str(bed)}
+    data["fluid"]["cells"] = [7, 7, 17]  # >= 3 d of the prepared bed's sampled mean diameter (0.5003 mm)
+    data["fluid"]["inflow_velocity"] = [[0.0, 0.0], [T_RAMP, U_END]]
+    data["time"] = {"end": T_RAMP, "dem_steps_per_collision": 10}
+    data["output"] = {"series_interval": 0.001, "snapshot_interval": T_RAMP}
+    scene = tmp_path / "umf.toml"
+    scene.write_text(toml_text.dumps(data))
+    out = tmp_path / "run"
+    assert cli.main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    with h5py.File(out / "run.h5", "r") as f:
+        assert f.attrs["status"] == "finished"
+        t = np.asarray(f["series/time"])
+        dp = np.asarray(f["series/pressure_drop"])
+        wall = float(f.attrs["wall_seconds"])
+    weight = volume * (2500.0 - RHO_G) * G / (lx * ly)
+    res = umf_analysis(t, dp - RHO_G * G * lz, np.interp(t, [0.0, T_RAMP], [0.0, U_END]))
+    u_ergun = ergun_umf(2.0 * r.mean(), 1.0 - phi, 2500.0)
+    print(f"{len(r)} beads, bed {1e3 * height:.2f} mm, mean solid fraction {phi:.4f} (interior {phi_interior:.4f}); "
+          f"weight {weight:.2f} Pa, level-off {res['level']:.2f} Pa ({res['level'] / weight - 1:+.2%}) at U = "
+          f"{res['u_level']:.4f} m/s; U_mf {res['u_mf']:.4f} m/s: Wen-Yu {ref:.4f} ({res['u_mf'] / ref - 1:+.2%}), "
+          f"Ergun at the mean voidage {u_ergun:.4f} ({res['u_mf'] / u_ergun - 1:+.2%}); "
+          f"{res['n_fixed']} fixed-bed points; ramp {wall:.0f} s stepping")
+    for ui, pi in zip(res["U"][::8], res["dp"][::8]):
+        print(f"  U = {ui:.3f} m/s  dP_bed / weight = {pi / weight:.4f}")
+    assert res["n_fixed"] >= 20
+    # the momentum balance of the column once the gas carries the bed
+    assert abs(res["level"] / weight - 1.0) < 0.05
+    # NOT asserted (issue 3 leaves it open): U_mf within 15% of Wen-Yu. Measured +21% here
+    # (module docstring): the model's U_mf is Ergun's at the bed's voidage, and in a box 24 d wide
+    # the loose wall layers lower the bed's mean solid fraction (0.612 against 0.630 inside) and
+    # pass the gas around the core (U_mf 18% above Ergun's at that mean voidage); a bed several
+    # times wider, or periodic side boundaries, is needed.
+
+
+def umf_analysis(t, dp_bed, U):
+    """Level-off value and U_mf of a ramp-up: dp_bed (Pa) against the superficial velocity U.
+    The level-off value is the largest pressure drop of the ramp (the bed lifts there; in a box
+    this narrow the gas then channels and dP falls again); U_mf is where the fixed-bed branch,
+    fitted as a U + b U^2 through the points below 60% of the level, reaches it."""
+    level = float(np.max(dp_bed))
+    fixed = (U > 0.0) & (dp_bed < 0.6 * level)
+    a, b = np.linalg.lstsq(np.stack([U[fixed], U[fixed] ** 2], axis=1), dp_bed[fixed], rcond=None)[0]
+    u_mf = float((-a + np.sqrt(a * a + 4.0 * b * level)) / (2.0 * b)) if b != 0.0 else level / a
+    return dict(level=level, u_level=float(U[int(np.argmax(dp_bed))]), u_mf=u_mf, a=a, b=b,
+                n_fixed=int(fixed.sum()), U=U, dp=dp_bed)
