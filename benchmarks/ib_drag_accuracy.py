@@ -396,6 +396,22 @@ def plot(rows, rds, re, path):
     plt.close(fig)
 
 
+def _fit_lines(rows, key, sym, what, far, near, per):
+    """Markdown lines of the fit C = C_inf + k (D/x)^p through the first three rows (x = row[key],
+    sorted), or of the plateau (mean of the last two) where C_D is not monotone in x."""
+    lines = []
+    c_inf, k, p = confinement_fit([r[key] for r in rows[:3]], [r["cd"] for r in rows[:3]])
+    if not math.isfinite(c_inf):
+        lines += ["", f"No fit: C_D is not monotone in {what} (the unsteadiness left at t_end exceeds "
+                  f"the trend); the mean of the two {far} is used as the unbounded value."]
+        c_inf, p = 0.5 * (rows[-2]["cd"] + rows[-1]["cd"]), float("nan")
+    fit = (f"Fit C = C_inf + k (D/{sym})^p through the three {near}: C_inf = {c_inf:.4f}"
+           f", p = {p:.2f}" if math.isfinite(p) else f"C_inf (plateau) = {c_inf:.4f}")
+    lines += ["", fit + f" (error vs SN {c_inf / rows[0]['cd_sn'] - 1:+.2%}); per {per}, "
+              f"C({sym})/C_inf - 1: " + ", ".join(f"{r[key]:g} D {r['cd'] / c_inf - 1:+.2%}" for r in rows)]
+    return lines
+
+
 def write_confinement(rows, re, dh, out_dir, argv):
     t_end = rows[0]["t_end_DU"]
     zc = rows[0].get("zc_D") or 4.0
@@ -411,15 +427,7 @@ def write_confinement(rows, re, dh, out_dir, argv):
         lines.append(f"| {r['width_D']:g} | {r['cells']} | {r['cd']:.4f} | {r['error']:+.2%} | "
                      f"{r['drift_last_DU']:+.2%} | {r['march_s']:.0f} |")
     if len(rows) >= 3:
-        c_inf, k, p = confinement_fit([r["width_D"] for r in rows[:3]], [r["cd"] for r in rows[:3]])
-        if not math.isfinite(c_inf):
-            lines += ["", "No fit: C_D is not monotone in the width (the unsteadiness left at t_end "
-                      "exceeds the trend); the mean of the two widest is used as the unbounded value."]
-            c_inf, p = 0.5 * (rows[-2]["cd"] + rows[-1]["cd"]), float("nan")
-        fit = (f"Fit C = C_inf + k (D/W)^p through the three narrowest widths: C_inf = {c_inf:.4f}"
-               f", p = {p:.2f}" if math.isfinite(p) else f"C_inf (plateau) = {c_inf:.4f}")
-        lines += ["", fit + f" (error vs SN {c_inf / rows[0]['cd_sn'] - 1:+.2%}); per width, "
-                  "C(W)/C_inf - 1: " + ", ".join(f"{r['width_D']:g} D {r['cd'] / c_inf - 1:+.2%}" for r in rows)]
+        lines += _fit_lines(rows, "width_D", "W", "the width", "widest", "narrowest widths", "width")
     with open(base + ".md", "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -438,15 +446,7 @@ def write_upstream(rows, re, dh, out_dir, argv, base):
         lines.append(f"| {r['zc_D']:g} | {r['length_D']:g} | {r['cells']} | {r['cd']:.4f} | {r['error']:+.2%} | "
                      f"{r['drift_last_DU']:+.2%} | {r['march_s']:.0f} |")
     if len(rows) >= 3:
-        c_inf, k, p = confinement_fit([r["zc_D"] for r in rows[:3]], [r["cd"] for r in rows[:3]])
-        if not math.isfinite(c_inf):
-            lines += ["", "No fit: C_D is not monotone in z_c (the unsteadiness left at t_end exceeds "
-                      "the trend); the mean of the two farthest is used as the unbounded value."]
-            c_inf, p = 0.5 * (rows[-2]["cd"] + rows[-1]["cd"]), float("nan")
-        fit = (f"Fit C = C_inf + k (D/z_c)^p through the three nearest: C_inf = {c_inf:.4f}"
-               f", p = {p:.2f}" if math.isfinite(p) else f"C_inf (plateau) = {c_inf:.4f}")
-        lines += ["", fit + f" (error vs SN {c_inf / rows[0]['cd_sn'] - 1:+.2%}); per distance, "
-                  "C(z_c)/C_inf - 1: " + ", ".join(f"{r['zc_D']:g} D {r['cd'] / c_inf - 1:+.2%}" for r in rows)]
+        lines += _fit_lines(rows, "zc_D", "z_c", "z_c", "farthest", "nearest", "distance")
     with open(base + ".md", "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))
