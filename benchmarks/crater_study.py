@@ -9,6 +9,7 @@ Parts (each a `dpib sweep`, so finished points are skipped when run again):
   stiffness  contact.k_n = 100, 200, 400, 800 N/m at 2 m/s (the paper's study used 2 m/s),
              the DEM step following t_c (t_c/20)
 --quick runs two stiffnesses only (100 and 400 N/m).
+--report SWEEP_DIR ... prints the trend report of finished sweep points only.
 --deep runs the speed sweep of scenes/study/crater_deep.toml instead (a bed 3 D deep, k_n = 400 N/m:
 the paper's dimensionless stiffness with 1 mm beads), checks the trends on it and writes
 benchmarks/crater_deep.md; it needs about 4x the README scene's time per point.
@@ -71,7 +72,17 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--deep", action="store_true")
+    ap.add_argument("--report", nargs="+", metavar="SWEEP_DIR",
+                    help="only the trend report, from the summary.csv of these sweep folders (finished points)")
     args = ap.parse_args(argv)
+    if args.report:
+        rows = []
+        for d in args.report:
+            with open(Path(d) / "summary.csv") as fh:
+                rows += [r for r in csv.DictReader(fh) if r.get("status") == "finished"]
+        text = trend_report(rows)
+        print(text)
+        return 0
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     speeds = [0.5, 1.0, 1.5, 2.0]
@@ -117,9 +128,9 @@ def trend_report(rows) -> str:
     curv = [(slopes[i + 1] - slopes[i]) / (0.5 * (v[i + 2] - v[i])) for i in range(len(slopes) - 1)]
     fast = [i for i in range(len(v)) if v[i] >= 0.95]
     checks = [
-        ("final depth rises with v0", all(x > 0 for x in slopes), ", ".join(f"{1e3 * x:.2f}" for x in slopes) + " mm per m/s"),
-        ("final depth concave in v0", all(x < 0 for x in curv), ", ".join(f"{1e3 * x:.2f}" for x in curv) + " mm per (m/s)^2"),
-        ("t_stop falls with v0 from 1 m/s", all(ts[j] > ts[k] for j, k in zip(fast, fast[1:])),
+        ("final depth rises with v0", len(slopes) >= 1 and all(x > 0 for x in slopes), ", ".join(f"{1e3 * x:.2f}" for x in slopes) + " mm per m/s"),
+        ("final depth concave in v0", len(curv) >= 1 and all(x < 0 for x in curv), ", ".join(f"{1e3 * x:.2f}" for x in curv) + " mm per (m/s)^2"),
+        ("t_stop falls with v0 from 1 m/s", len(fast) >= 2 and all(ts[j] > ts[k] for j, k in zip(fast, fast[1:])),
          ", ".join(f"{1e3 * ts[i]:.1f}" for i in fast) + " ms"),
         ("at rest before the end", all(math.isfinite(num(r, "t_rest")) for r in rows), ""),
         ("above the floor", all(c > 0 for c in clear), f"least clearance {1e3 * min(clear):.1f} mm"),
