@@ -78,6 +78,9 @@ def main(argv=None) -> int:
     if args.report:
         rows = []
         for d in args.report:
+            if not (Path(d) / "summary.csv").is_file():
+                print(f"error: --report {d}: no summary.csv there (a sweep writes it when it ends)", file=sys.stderr)
+                return 2
             with open(Path(d) / "summary.csv") as fh:
                 rows += [r for r in csv.DictReader(fh) if r.get("status") == "finished"]
         text = trend_report(rows)
