@@ -22,12 +22,14 @@ used). A bead within half a cell of a wall or of the inflow plate thus feels the
 of the first interior face, and its whole drag reaction enters the gas there. Without this fold
 the share of a bead's drag weighted onto a boundary face would be lost to the boundary: the
 beads in the first half cell above the inflow plate would be carried by a drag the gas never
-pays for, and a fluidized bed 8 cells deep would show a pressure drop about 6% below its
-weight (tests/validation/test_bed_preparation.py, the U_mf ramp). Consequences: the weights of a bead sum to 1 on every node set (no volume and no
-momentum is lost at walls, beads outside the box included), a uniform bead density stays
-uniform up to the wall (the folded weight integrates to h like an interior one), and
-interpolation reproduces linear fields exactly wherever no folding happens (at least half a
-cell from the walls across which the nodes are cell centres).
+pays for (half a cell of beads out of a bed 8 cells deep: a pressure drop about 6% below the
+bed's weight, estimated; tests/validation/test_bed_preparation.py measures the fluidized level).
+Consequences: the weights of a bead sum to 1 on every node set (no volume and no momentum is
+lost at walls, beads outside the box included), a uniform bead density stays uniform up to the
+wall on the cell centres (the folded weight integrates to h like an interior one; the voidage),
+and interpolation reproduces linear fields exactly wherever no folding happens (at least half
+a cell from the walls across which the nodes are cell centres, one cell from the faces of a
+face grid's own normal).
 
 Why CIC and not a wider kernel: with cells >= 3 bead diameters (DESIGN, paper) each cell
 holds tens of beads, and the hat's 8 nodes keep every scatter at 8 atomics and every gather
