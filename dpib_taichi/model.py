@@ -62,7 +62,8 @@ class Model:
         dem.configure(scene.data["domain"]["size"], scene.data["domain"]["walls"],
                       scene.data["domain"]["gravity"], d["law_pp"], d["law_pw"], d["d_max"], d_min=d["d_min"],
                       fixed=scene.data["particles"]["fixed"],
-                      overlap_limit=scene.data["contact"]["max_overlap"])
+                      overlap_limit=scene.data["contact"]["max_overlap"],
+                      periodic=scene.data["domain"]["periodic"])
         if self.body is not None:
             i = scene.data["intruder"]
             self.body.configure(i["diameter"], i["density"], i["mode"], scene.data["domain"]["gravity"])
@@ -163,13 +164,16 @@ def build(scene: Scene, reuse: bool = False) -> Model:
     cells = min(int(np.prod(d["cells"])), max(4096, 8 * n))
     fluid = scene.has("fluid")
     intruder = scene.has("intruder")
+    periodic = bool(scene.data["domain"]["periodic"])
     if reuse:
-        key = (_pow2(n, 256), _pow2(cells, 4096), slots, fluid, intruder)
+        key = (_pow2(n, 256), _pow2(cells, 4096), slots, fluid, intruder, periodic)
         dem = _cache.get(key)
         if dem is None:
-            dem = _cache[key] = DEM(key[0], key[1], slots, ext_force=fluid, body=_new_body(scene))
+            dem = _cache[key] = DEM(key[0], key[1], slots, ext_force=fluid, body=_new_body(scene),
+                                    periodic=periodic)
     else:
-        dem = DEM(max(n, 1), cells, slots, ext_force=fluid, body=_new_body(scene))  # a field needs >= 1 entry
+        dem = DEM(max(n, 1), cells, slots, ext_force=fluid, body=_new_body(scene),  # a field needs >= 1 entry
+                  periodic=periodic)
     gas = ib = None
     if fluid:
         gas = _build_gas(scene, dem, reuse)
@@ -213,15 +217,15 @@ def _build_gas(scene: Scene, dem: DEM, reuse: bool):
     ramp = f["inflow_velocity"]
     inflow = None if (isinstance(ramp, float) and ramp == 0.0) else ramp
     ib = scene.has("intruder")
-    key = ("gas", id(dem), tuple(f["cells"]), tuple(dom["size"]), tuple(dom["walls"]), inflow is None,
-           f["solver"], f["side_walls"], ib)
+    key = ("gas", id(dem), tuple(f["cells"]), tuple(dom["size"]), tuple(dom["walls"]), tuple(dom["periodic"]),
+           inflow is None, f["solver"], f["side_walls"], ib)
     if reuse and key in _cache:
         grid, flow, exch = _cache[key]
         flow.rho, flow.mu, flow.gravity = f["density"], f["viscosity"], tuple(dom["gravity"])
         flow.inflow, flow.tol, flow.max_iter = inflow, f["tolerance"], f["max_iterations"]
         exch.set_gas(f["density"], f["viscosity"], f["eps_min"])
         return grid, flow, exch
-    grid = Grid(f["cells"], dom["size"], ib=ib)
+    grid = Grid(f["cells"], dom["size"], ib=ib, periodic=dom["periodic"])
     flow = FlowSolver(grid, f["density"], f["viscosity"], gravity=dom["gravity"], walls=dom["walls"],
                       inflow=inflow, solver=f["solver"], tol=f["tolerance"], max_iter=f["max_iterations"],
                       free_slip=f["side_walls"] == "free-slip")

@@ -31,6 +31,11 @@ and interpolation reproduces linear fields exactly wherever no folding happens (
 a cell from the walls across which the nodes are cell centres, one cell from the faces of a
 face grid's own normal).
 
+Periodic axes (the grid's ``periodic``, x and/or y): node indices wrap instead of folding,
+k -> k mod n_a with n_a the cell count along that axis, on every node set (for a face grid
+normal to that axis face n is face 0: the scatter adds into face 0 and then copies it to face
+n); weights still sum to 1 and nothing is folded at the seam.
+
 Why CIC and not a wider kernel: with cells >= 3 bead diameters (DESIGN, paper) each cell
 holds tens of beads, and the hat's 8 nodes keep every scatter at 8 atomics and every gather
 at 8 loads; a quadratic B-spline (27 nodes) would smooth eps further (relative shot noise of the
@@ -99,6 +104,7 @@ class Exchange:
             raise ValueError(f"eps_min = {eps_min} must lie in (0, 1)")
         self.dem, self.grid = dem, grid
         self.shape = tuple(grid.shape)
+        self.periodic = tuple(getattr(grid, "periodic", ()))
         self.h = tuple(grid.h)
         self.inv_h = tuple(1.0 / hh for hh in self.h)
         self.cell_volume = float(grid.cell_volume)
@@ -146,12 +152,16 @@ class Exchange:
         i = ti.cast(fl, ti.i32)
         top = ti.Vector(ti.static(self._nodes[nodes + 1])) - 1
         low = ti.Vector([0, 0, 0])
-        if ti.static(nodes >= 0 and self.shape[nodes] >= 2):
+        if ti.static(nodes >= 0 and self.shape[nodes] >= 2 and nodes not in self.periodic):
             # a face grid along its normal: the interior faces only (module docstring)
             top[nodes] -= 1
             low[nodes] = 1
         i0 = ti.max(ti.min(i, top), low)
         i1 = ti.max(ti.min(i + 1, top), low)
+        for a in ti.static(self.periodic):
+            n = ti.static(self.shape[a])
+            i0[a] = (i[a] % n + n) % n
+            i1[a] = (i0[a] + 1) % n
         return i0, i1, t
 
     @ti.func
@@ -180,7 +190,12 @@ class Exchange:
         first interior face; 0 when the grid has one cell along axis."""
         g = 0.0
         n = ti.static(self.shape[axis])
-        if ti.static(n > 1):
+        if ti.static(axis in self.periodic):
+            I = ti.Vector([i, j, k])
+            J = I
+            J[axis] = (I[axis] + n - 1) % n
+            g = (self.grid.p[I] - self.grid.p[J]) * ti.static(self.inv_h[axis])
+        elif ti.static(n > 1):
             I = ti.Vector([i, j, k])
             I[axis] = ti.max(ti.min(I[axis], n - 1), 1)
             J = I - ti.Vector.unit(3, axis, ti.i32)
@@ -299,6 +314,16 @@ class Exchange:
             self._scatter(self.grid.bv_y, x, 1, b * v[1])
             self._scatter(self.grid.beta_z, x, 2, b)
             self._scatter(self.grid.bv_z, x, 2, b * v[2])
+        for a in ti.static(self.periodic):  # face n of a periodic axis is face 0
+            be = ti.static((self.grid.beta_x, self.grid.beta_y)[a])
+            bv = ti.static((self.grid.bv_x, self.grid.bv_y)[a])
+            n = ti.static(self.shape[a])
+            for I in ti.grouped(be):
+                if I[a] == n:
+                    J = I
+                    J[a] = 0
+                    be[I] = be[J]
+                    bv[I] = bv[J]
 
     # ------------------------------------------------------------ host side
     def couple(self):
@@ -319,7 +344,12 @@ class Exchange:
         n = self.dem.n[None]
         bead = self.f_drag.to_numpy()[:n].sum(axis=0)
         g = self.grid
-        gas = np.array([((bv.to_numpy() - be.to_numpy() * u.to_numpy()).sum()) * self.cell_volume
-                        for be, bv, u in ((g.beta_x, g.bv_x, g.u), (g.beta_y, g.bv_y, g.v),
-                                          (g.beta_z, g.bv_z, g.w))])
+        gas = []
+        for c, (be, bv, u) in enumerate(((g.beta_x, g.bv_x, g.u), (g.beta_y, g.bv_y, g.v),
+                                         (g.beta_z, g.bv_z, g.w))):
+            s = bv.to_numpy() - be.to_numpy() * u.to_numpy()
+            if c in self.periodic:  # face n is face 0: count it once
+                s = np.take(s, range(self.shape[c]), axis=c)
+            gas.append(s.sum() * self.cell_volume)
+        gas = np.array(gas)
         return {"bead_drag": bead, "gas_source": gas}

@@ -387,7 +387,7 @@ class IBCoupler:
         acc = 0.0
         for a, b, e in ti.ndrange(3, 3, 3):
             I = ti.Vector([idx[0, a], idx[1, b], idx[2, e]])
-            af = _face_eps(self.grid.eps, c, I) * rho / dt + beta[I]
+            af = _face_eps(self.grid.eps, c, I, ti.Vector([0, 0, 0, 0, 0, 0])) * rho / dt + beta[I]  # no periodic axes with an intruder
             acc += w[0, a] * w[1, b] * w[2, e] * af
         return acc
 

@@ -115,6 +115,8 @@ def load_scene(path: str | None = None, overrides=(), text: str | None = None,
         raise SceneError([f"{source or 'scene'}: not valid TOML ({exc})"], source) from None
     data = apply_overrides(data, overrides)
     norm, problems = schema.validate(data)
+    if not problems:
+        problems = _periodic_walls(norm, data)
     if problems:
         raise SceneError(problems, source)
     if name is None:
@@ -124,6 +126,24 @@ def load_scene(path: str | None = None, overrides=(), text: str | None = None,
     if problems:
         raise SceneError(problems, source)
     return scene
+
+
+def _periodic_walls(norm: dict, raw: dict) -> list[str]:
+    """domain.periodic: the default walls lose the faces of the periodic axes; walls named
+    explicitly must not include them."""
+    dom = norm["domain"]
+    per = dom["periodic"]
+    if not per:
+        return []
+    faces = [f for a in per for f in (a + "-", a + "+")]
+    if "walls" not in raw.get("domain", {}):
+        dom["walls"] = [f for f in dom["walls"] if f not in faces]
+        return []
+    both = [f for f in dom["walls"] if f in faces]
+    if both:
+        return [f"domain.walls = {dom['walls']}: {both} lie on the periodic axes {per} (domain.periodic); "
+                "a periodic axis has no faces: leave them out of walls"]
+    return []
 
 
 def _cross_checks(scene: Scene, place: bool, unsafe: bool = False) -> list[str]:
@@ -195,6 +215,11 @@ def _cross_checks(scene: Scene, place: bool, unsafe: bool = False) -> list[str]:
             problems.append(f"domain.size = {box}: differs from the prepared bed's box "
                             f"{prep.data['domain']['size']} ({prep_path})")
             return problems
+        if list(prep.data["domain"]["periodic"]) != list(d["domain"]["periodic"]):
+            problems.append(f"domain.periodic = {d['domain']['periodic']}: differs from the prepared bed's "
+                            f"{prep.data['domain']['periodic']} ({prep_path}); a periodic bed has beads across "
+                            "the seams, a walled one is packed against its walls")
+            return problems
         bed_file = bedcache.bed_path(prep)
         scene.derived["bed_file"] = bed_file
         if os.path.exists(bed_file):
@@ -228,6 +253,27 @@ def _cross_checks(scene: Scene, place: bool, unsafe: bool = False) -> list[str]:
         problems.append(f"domain.size = {box}: smaller than a bead ({', '.join(small)} < "
                         f"the largest diameter {d_max:g} m)")
         return problems
+    per = d["domain"]["periodic"]
+    if per:
+        if "intruder" in d:
+            problems.append(f"domain.periodic = {per}: not supported with an [intruder] (the immersed "
+                            "boundary and the bead-intruder contact do not wrap); use side walls")
+        reach = cell_reach(d_max, d_min)
+        short = [f"{a} = {box['xyz'.index(a)]:g} m" for a in per if box["xyz".index(a)] < 3.0 * reach]
+        if short:
+            problems.append(f"domain.size = {box}: a periodic axis must be at least 3 neighbour cells of "
+                            f"{reach:.4g} m (the largest diameter plus the skins) long: {', '.join(short)}")
+        if p.get("lattice") == "fcc" and way in ("count", "fill_height"):
+            problems.append(f"particles.lattice = \"fcc\": not with domain.periodic = {per} (its margins "
+                            "leave less than a site spacing across the seam); use the cubic lattice")
+        if "fluid" in d and d["fluid"]["solver"] == "mgpcg":
+            odd = [f"{a}: {d['fluid']['cells']['xyz'.index(a)]}" for a in per
+                   if d["fluid"]["cells"]["xyz".index(a)] % 2]
+            if odd:
+                problems.append(f"fluid.cells = {d['fluid']['cells']}: a periodic axis needs an even cell count "
+                                f"with solver = \"mgpcg\" (red-black smoothing across the seam): {', '.join(odd)}")
+        if problems:
+            return problems
     if way in ("count", "fill_height"):
         need = placement.lattice_height(n, box, d_max, d["domain"]["walls"], p["lattice"])
         if need > box[2]:
@@ -248,6 +294,19 @@ def _cross_checks(scene: Scene, place: bool, unsafe: bool = False) -> list[str]:
             i = int(out[0])
             problems.append(f"particles.positions[{i}] = {beads.position[i].tolist()}: outside the box "
                             f"[0, {box}] ({out.size} bead(s) outside)")
+        # beads cut by a wall (a bed from a box with other walls, e.g. a periodic one)
+        limit = d["contact"]["max_overlap"]
+        for face in d["domain"]["walls"]:
+            a = "xyz".index(face[0])
+            dist = beads.position[:, a] if face[1] == "-" else box[a] - beads.position[:, a]
+            frac = (beads.radius - dist) / (2.0 * beads.radius)
+            bad = np.nonzero(frac > limit)[0]
+            if bad.size:
+                k = int(bad[np.argmax(frac[bad])])
+                problems.append(f"particles.{way}: {bad.size} bead(s) overlap the wall {face} by more than "
+                                f"contact.max_overlap = {limit:g} of a diameter (bead {k} at "
+                                f"{beads.position[k].tolist()}: {frac[k]:.3g}); the beads come from a box "
+                                "with other walls (a periodic bed?)")
         del lo, hi
 
     # contact numerics
@@ -500,6 +559,9 @@ def describe(scene: Scene) -> str:
         f"                 eta_n = {dd['eta_n_pw']:.4g} kg/s  eta_t = {dd['eta_t_pw']:.4g} kg/s  t_c = {dd['t_c_pw']:.4g} s (mean bead), {dd['t_c_pw_min']:.4g} s (smallest)",
         f"DEM step         dt = {dd['dt']:.4g} s = t_c,min / {dd['steps_per_collision']:.4g}",
         f"steps            {dd['end_steps']} to t = {scene.data['time']['end']:g} s",
+        f"box              {' x '.join(f'{x:g}' for x in scene.data['domain']['size'])} m; walls "
+        f"{', '.join(scene.data['domain']['walls']) or 'none'}"
+        + (f"; periodic {', '.join(scene.data['domain']['periodic'])}" if scene.data["domain"]["periodic"] else ""),
         f"neighbour cells  {dd['cells'][0]} x {dd['cells'][1]} x {dd['cells'][2]}",
         f"memory estimate  {dd['memory_bytes'] / 2**20:.3g} MiB ({dd['memory_bytes']} bytes)",
         f"run-time est.    {_hours(dd['n_beads'] * dd['end_steps'] / MEASURED_THROUGHPUT):s} of DEM stepping on 2 CPU "

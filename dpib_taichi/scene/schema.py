@@ -80,7 +80,10 @@ SCHEMA: dict[str, Any] = {
     "name": Key("str", None, None, "run name (default: the file's stem)"),
     "domain": {
         "size": Key("vec3", REQUIRED, each_positive, "box size [Lx, Ly, Lz], m"),
-        "walls": Key("faces", ["x-", "x+", "y-", "y+", "z-"], None, "box faces that are walls"),
+        "walls": Key("faces", ["x-", "x+", "y-", "y+", "z-"], None,
+                     "box faces that are walls (default: all but z+, less the faces of periodic axes)"),
+        "periodic": Key("axes", [], None, "side axes that wrap around (x, y): a bead or the gas leaving "
+                        "through one face re-enters through the opposite one"),
         "gravity": Key("vec3", [0.0, 0.0, -9.81], None, "gravity, m/s^2"),
     },
     "particles": {
@@ -230,6 +233,15 @@ def _check_kind(key: Key, v) -> tuple[Any, str | None]:
             return v, f"unknown face(s) {bad}; allowed: {', '.join(FACES)}"
         if len(set(v)) != len(v):
             return v, "lists a face twice"
+        return list(v), None
+    if k == "axes":
+        if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+            return v, "must be a list of axis names"
+        bad = [x for x in v if x not in ("x", "y")]
+        if bad:
+            return v, f"unknown or non-periodic axis {bad}; allowed: 'x', 'y' (z carries gravity and the inflow)"
+        if len(set(v)) != len(v):
+            return v, "lists an axis twice"
         return list(v), None
     if k == "ramp":
         if _is_num(v):

@@ -6,18 +6,16 @@ fraction in [0.58, 0.64] (Xu et al. 2013 report about 0.62 for their fluidized-t
 bed of 0.5 mm glass). The bed file is read back through `particles.from`.
 Scene: scenes/bed_small.toml (1,500 beads, 6 x 6 mm, 0.3 m/s then a ramp to zero).
 
-Minimum fluidization (issue 3), on a bed of its own (12 x 12 mm, about 9 mm deep, prepared the
-same way; the 6 mm box here is too narrow: its loose wall layers let the gas through at 52% of
-Ergun's interior resistance, U_mf +54%): the inflow then ramps from 0 to 0.35 m/s. Reference:
-once fluidized, the pressure drop across the bed carries the beads'
-buoyant weight, dP - rho_g g L_z = sum V_p (rho_p - rho_g) g / A (momentum balance of the whole
-column, wall shear neglected), within 5%; and the superficial velocity where it levels off
-(the fixed-bed branch, fitted as a U + b U^2 below 60% of the plateau, meets the plateau: the
-construction of Kunii & Levenspiel 1991, ch. 3) within 15% of the Wen & Yu (1966) correlation
-Re_mf = sqrt(33.7^2 + 0.0408 Ar) - 33.7, U_mf = 0.188 m/s for 0.5 mm glass in air.
-Asserted: the level-off value (the largest dP of the ramp: the bed lifts there) within 5% of the
-weight, measured +3.1%. Not asserted: the Wen-Yu U_mf, measured 0.2277 m/s = +21% (see the test's
-comments: the box is too narrow for the reference; issue 3 keeps it open).
+Minimum fluidization (issue 3), on a bed of its own: 0.5 mm glass in a box periodic in x and y
+(6.4 x 6.4 mm, 12.8 d; 4 x 4 cells), about 8.6 mm deep, prepared the same way, then the inflow
+ramps from 0 to 0.35 m/s. Reference: once fluidized, the pressure drop across the bed carries
+the beads' buoyant weight, dP - rho_g g L_z = sum V_p (rho_p - rho_g) g / A (momentum balance of
+the whole column; no side walls, so no wall shear), within 5%; and the superficial velocity
+where it levels off (the fixed-bed branch, fitted as a U + b U^2 below 60% of the plateau,
+meets the plateau: the construction of Kunii & Levenspiel 1991, ch. 3) within 15% of the Wen &
+Yu (1966) correlation Re_mf = sqrt(33.7^2 + 0.0408 Ar) - 33.7, U_mf = 0.188 m/s for 0.5 mm
+glass in air. Measured: level-off +3.1%, U_mf 0.2012 m/s = +6.6% of Wen-Yu (18% above
+Ergun's U_mf at the bed's mean solid fraction 0.627; see the test's comments).
 """
 import contextlib
 import io
@@ -75,23 +73,28 @@ def test_prepare_small_bed(prepared):
 
 
 RHO_G, MU_G, G = 1.2, 1.8e-5, 9.81
-# The U_mf bed: 0.5 mm glass (sigma 0.02 mm) in a 12 x 12 mm box (24 d; 8 x 8 cells of 3 d), a bed
-# about 9 mm deep, prepared as dpib prepare does (poured through an upflow of 0.4 m/s, about
-# 2 U_mf, kept fluidized, ramped down to zero, settled), then 0 -> 0.35 m/s in 0.15 s (2.3 m/s^2;
-# the gas relaxes in about 4e-5 s). Walls without friction (contact.wall.friction = 0) and
-# free-slip for the gas: the reference neglects wall shear (a Janssen arch in an 18 d wide bed
-# would hold part of its weight). Why 24 d: the loose bead layers along the walls carry the gas
-# more easily, and a narrow box lifts the bed as a plug: in a 9 mm box (18 d) the prepared bed
-# (mean solid fraction 0.610, interior 0.630) leveled off at +6.9% of its weight, U_mf 0.2314
-# m/s (+22.5% of Wen-Yu); in this 12 mm box +3.1% and 0.2277 m/s (+20.6%), U_mf +18% of Ergun
-# at the bed's mean voidage (0.1929 m/s). 10 DEM steps per collision (neither the fixed-bed pressure
-# drop nor the weight depends on the collision resolution; halves the cost).
-# A bed POURED without a preparation (12 mm box, mean solid fraction 0.58; plateau read as the
-# median over the last 20% of the ramp, +1.1%): U_mf +30% of Wen-Yu: the model's U_mf is that of Ergun at the
-# bed's voidage (0.2455 vs 0.2465 m/s), and Wen-Yu's correlation corresponds to eps_mf ~ 0.39;
-# hence the prepared bed here, as in an experiment (U_mf is measured on a bed fluidized before).
-BOX_UMF = [0.012, 0.012, 0.027]
-CELLS_UMF = [8, 8, 18]
+# The U_mf bed: 0.5 mm glass (sigma 0.02 mm), 3,363 beads in a 6.4 x 6.4 mm box periodic in x and
+# y (4 x 4 cells of 1.6 mm = 3.2 d), a bed about 8.6 mm deep, prepared as dpib prepare does
+# (poured through an upflow of 0.4 m/s, about 2 U_mf, kept fluidized, ramped down to zero,
+# settled: interior solid fraction 0.631), then 0 -> 0.35 m/s in 0.15 s (2.3 m/s^2; the gas
+# relaxes in about 4e-5 s). 10 DEM steps per collision (neither the fixed-bed pressure drop nor
+# the weight depends on the collision resolution; halves the cost).
+# Why periodic: with side walls the loose bead layers along them carry the gas around the core
+# (at cells of 3 d a whole ring of wall cells sees the looser packing: in the 6 mm box they
+# passed the gas at 52% of Ergun's interior resistance), so U_mf came out +54% of Wen-Yu in a
+# 6 mm box (12 d), +22.5% at 18 d and
+# +20.6% at 24 d (12 x 12 mm, 11,824 beads, frictionless walls, free-slip gas walls; level-off
+# +3.1%): the wall layers' share of the cross-section falls only as 1/width. The periodic box
+# has none (measured here: +6.6%, level-off +3.1%; +6.8% and +3.0% in another run: float-atomic
+# summation order).
+# Not a reference, reported: the fixed-bed branch lies 13% below Ergun at the bed's mean solid
+# fraction (dP/W 0.110 against Ergun's 0.126 at U = 0.023 m/s), so U_mf is 18% above Ergun's
+# there (0.1703 m/s); the model's drag is Ergun's on a uniform (lattice) bed within 5%
+# (test_fixed_bed.py), so the gap comes with the random packing; a likely cause, not separated
+# yet, is the cell-to-cell voidage scatter at 3 d cells (Ergun's resistance is convex in the
+# solid fraction, so the gas takes the looser cells).
+BOX_UMF = [0.0064, 0.0064, 0.027]
+CELLS_UMF = [4, 4, 18]
 U_PREP, U_END, T_RAMP = 0.4, 0.35, 0.15
 
 
@@ -110,16 +113,16 @@ def ergun_umf(d, eps, rho_p, rho_g=RHO_G, mu=MU_G, g=G):
 
 
 def test_minimum_fluidization_ramp(tmp_path):
-    """dP levels off at the bed's buoyant weight per area (5%); U_mf against Wen-Yu is reported."""
+    """dP levels off at the bed's buoyant weight per area (5%), at a U_mf within 15% of Wen-Yu."""
     assert abs(wen_yu_umf(5e-4, 2500.0) - 0.188) < 1e-3  # the issue's figure (0.1885)
     data = toml_text.loads(open(SCENE).read())
     data["name"] = "umf_bed"
     data["domain"]["size"] = BOX_UMF
     data["particles"] = {"diameter": 5e-4, "diameter_std": 2e-5, "density": 2500.0,
                          "fill_height": 0.009, "seed": 5}
-    data["contact"]["wall"] = {"friction": 0.0}
+    data["domain"]["periodic"] = ["x", "y"]
+    del data["domain"]["walls"]  # the default: the floor only, once x and y wrap
     data["fluid"]["cells"] = CELLS_UMF
-    data["fluid"]["side_walls"] = "free-slip"
     data["fluid"]["inflow_velocity"] = [[0.0, U_PREP], [0.1, U_PREP], [0.3, 0.0]]
     data["time"] = {"end": 0.35, "dem_steps_per_collision": 10}
     prep = tmp_path / "umf_bed.toml"
@@ -139,7 +142,7 @@ def test_minimum_fluidization_ramp(tmp_path):
 
     data["name"] = "umf_ramp"
     data["particles"] = {"density": 2500.0, "from": str(bed)}
-    data["fluid"]["cells"] = [7, 7, 17]  # >= 3 d of the prepared bed's sampled mean diameter (0.5003 mm)
+    data["fluid"]["cells"] = [4, 4, 17]  # >= 3 d of the prepared bed's sampled mean diameter
     data["fluid"]["inflow_velocity"] = [[0.0, 0.0], [T_RAMP, U_END]]
     data["time"] = {"end": T_RAMP, "dem_steps_per_collision": 10}
     data["output"] = {"series_interval": 0.001, "snapshot_interval": T_RAMP}
@@ -165,17 +168,14 @@ def test_minimum_fluidization_ramp(tmp_path):
     assert res["n_fixed"] >= 20
     # the momentum balance of the column once the gas carries the bed
     assert abs(res["level"] / weight - 1.0) < 0.05
-    # NOT asserted (issue 3 leaves it open): U_mf within 15% of Wen-Yu. Measured +21% here
-    # (module docstring): the model's U_mf is Ergun's at the bed's voidage, and in a box 24 d wide
-    # the loose wall layers lower the bed's mean solid fraction (0.612 against 0.630 inside) and
-    # pass the gas around the core (U_mf 18% above Ergun's at that mean voidage); a bed several
-    # times wider, or periodic side boundaries, is needed.
+    # the superficial velocity where it does (Kunii & Levenspiel's construction) against Wen-Yu
+    assert abs(res["u_mf"] / ref - 1.0) < 0.15
 
 
 def umf_analysis(t, dp_bed, U):
     """Level-off value and U_mf of a ramp-up: dp_bed (Pa) against the superficial velocity U.
     The level-off value is the largest pressure drop of the ramp (the bed lifts there; in a box
-    this narrow the gas then channels and dP falls again); U_mf is where the fixed-bed branch,
+    this narrow it then rises as a plug and the gas channels, and dP falls again); U_mf is where the fixed-bed branch,
     fitted as a U + b U^2 through the points below 60% of the level, reaches it."""
     level = float(np.max(dp_bed))
     fixed = (U > 0.0) & (dp_bed < 0.6 * level)

@@ -6,7 +6,12 @@ tests/unit/test_drag_laws.py). Tolerance 2%.
 Set-up: a closed column one gas cell (3 mm = 6 d) wide and 5 m tall, free-slip gas walls, so
 the air cannot circulate around the bead and stays still (it moves only to make room for the
 bead's volume, ~3e-5 m/s); the bead falls 4.8 m in 1.6 s, by when the law's approach to
-terminal velocity is within 0.5%.
+terminal velocity is within 0.5%. The bead touches nothing, so its contact law does not enter:
+a soft spring (k_n = 1 N/m, bead-wall t_c = 1.3e-3 s) lets the DEM step be 1e-4 s (t_c/13),
+still 3,900 times shorter than the bead's drag relaxation time (about 0.39 s at Re 124), so
+16,000 steps instead of 160,000 (the flow step, 5e-4 s, is unchanged): v = 3.681696 m/s
+against 3.681686 with k_n = 100 N/m and dt = 1e-5 s (3e-6 apart); max |w_gas| 8.9e-3 m/s (0.24%
+of the bead's speed) in both.
 """
 from dem_helpers import scene_from, started_model
 
@@ -16,8 +21,8 @@ H = 5.0
 def test_single_bead_terminal_velocity():
     sc = scene_from(dict(size=[0.003, 0.003, H], walls=["x-", "x+", "y-", "y+", "z-", "z+"]),
                     dict(diameter=5e-4, density=2500.0, positions=[[0.0015, 0.0015, H - 0.002]]),
-                    dict(k_n=100.0, e_n=0.97, e_t=0.33, friction=0.1),
-                    dict(end=1.6, dem_dt=1e-5, flow_dt_max=5e-4, reorder_steps=0),
+                    dict(k_n=1.0, e_n=0.97, e_t=0.33, friction=0.1),
+                    dict(end=1.6, dem_dt=1e-4, flow_dt_max=5e-4, reorder_steps=0),
                     fluid=dict(density=1.2, viscosity=1.8e-5, cells=[1, 1, int(H / 0.003)],
                                side_walls="free-slip", tolerance=1e-8))
     m = started_model(sc)

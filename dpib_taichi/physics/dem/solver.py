@@ -24,6 +24,13 @@ periodic reordering by cell never move or invalidate it. Each bead keeps its
 own copy of each pair's d_t (the partner holds the negative). A contact that
 finds no free slot sets the overflow flag and stops the run.
 
+Periodic side boundaries (only when the DEM is built with ``periodic=True``; nothing of
+this is compiled otherwise): the axes named at configure() (x and/or y) have no faces;
+a bead leaving through one re-enters through the opposite one (x <- x - L floor(x/L) after
+each drift), pair vectors take the nearest image, d <- d - L round(d/L), and the binning
+cells wrap, so a bead at x = 0 sees its neighbours at x = L. The wrapped axis needs at least
+three binning cells (so the 27-cell search never visits one cell twice).
+
 Intruder (only when the DEM is built with one; nothing is allocated or compiled otherwise):
 each bead tests its distance to the intruder's centre in the force loop and, in contact,
 gets the same spring-dashpot law with R_b = R_I, m_eff = (1/m_a + 1/m_I)^-1 and its own
@@ -75,12 +82,15 @@ class DEM:
     """
 
     def __init__(self, capacity: int, cell_capacity: int, slots: int = 16, ext_force: bool = False,
-                 neighbours: int = NEIGHBOURS, body=None):
+                 neighbours: int = NEIGHBOURS, body=None, periodic: bool = False):
         N, C, S, NB = int(capacity), int(cell_capacity), int(slots), int(neighbours)
         self.capacity, self.cell_capacity, self.slots, self.max_neighbours = N, C, S, NB
         self.has_ext = bool(ext_force)
         self.body = body
         self.has_body = body is not None
+        self.has_periodic = bool(periodic)
+        if self.has_periodic and self.has_body:
+            raise ValueError("periodic side boundaries with an intruder are not supported")
         v3 = lambda shape: ti.Vector.field(3, float, shape)  # noqa: E731
         # state, by memory index
         self.x, self.v, self.w, self.f, self.t = v3(N), v3(N), v3(N), v3(N), v3(N)
@@ -121,6 +131,7 @@ class DEM:
         self.grid = ti.Vector.field(3, ti.i32, ())
         self.inv_h = ti.Vector.field(3, float, ())
         self.box = ti.Vector.field(3, float, ())
+        self.per_on = ti.field(ti.i32, 3)  # 1 on a periodic axis (periodic DEM only)
         self.gravity = ti.Vector.field(3, float, ())
         self.wall_on = ti.field(ti.i32, 6)
         # [pair type: 0 bead-bead, 1 bead-wall, 2 bead-intruder, 3 intruder-wall][k_n, k_t, c_n, c_t, mu]
@@ -145,12 +156,22 @@ class DEM:
 
     # ------------------------------------------------------------ set-up
     def configure(self, box, walls, gravity, law_pp, law_pw, d_max, d_min=None, fixed=False,
-                  overlap_limit=0.1, law_pi=None, law_iw=None):
+                  overlap_limit=0.1, law_pi=None, law_iw=None, periodic=()):
         """Set the run-time parameters; grid cells are at least d_max + skin wide.
 
         skin = SKIN * d_min: pairs closer than that are tested for a contact that
         starts inside the coming step (see laws.contact_window).
+        periodic: the axes ("x", "y") that wrap (a DEM built with periodic=True); their faces
+        must not be walls.
         """
+        per = [int("xyz"[a] in periodic) for a in range(3)]
+        if any(per) and not self.has_periodic:
+            raise ValueError(f"periodic axes {list(periodic)}: this DEM was built without periodic=True")
+        if per[2]:
+            raise ValueError("periodic: z cannot wrap (gravity and the inflow act along z)")
+        both = [f for f in walls if per["xyz".index(f[0])]]
+        if both:
+            raise ValueError(f"walls {both} lie on periodic axes")
         d_min = d_max if d_min is None else d_min
         skin = SKIN * d_min
         self.skin[None] = skin
@@ -161,7 +182,12 @@ class DEM:
         while grid[0] * grid[1] * grid[2] > self.cell_capacity:
             k = int(np.argmax(grid))
             grid[k] = max(1, grid[k] // 2)
+        short = [("xyz"[a], grid[a]) for a in range(3) if per[a] and grid[a] < 3]
+        if short:
+            raise ValueError(f"periodic axes need >= 3 binning cells of {reach:.4g} m: {short}")
         self.grid[None] = grid
+        for a in range(3):
+            self.per_on[a] = per[a]
         self.inv_h[None] = [grid[i] / box[i] for i in range(3)]
         self.box[None] = list(box)
         self.gravity[None] = list(gravity)
@@ -221,6 +247,18 @@ class DEM:
             self.flags[k] = BIG
 
     # ------------------------------------------------------------ kernels
+    @ti.func
+    def nearest_image(self, d):
+        """Pair vector d = x_i - x_j (or a displacement) reduced to the nearest periodic image,
+        d_a <- d_a - L_a round(d_a/L_a) on the periodic axes (identity without them)."""
+        r = d
+        if ti.static(self.has_periodic):
+            box = self.box[None]
+            for a in ti.static(range(2)):
+                if self.per_on[a]:
+                    r[a] -= box[a] * ti.round(d[a] / box[a])
+        return r
+
     @ti.func
     def cell_coords(self, p):
         g = self.grid[None]
@@ -304,7 +342,7 @@ class DEM:
             for k in range(self.nbr_n[i]):
                 j = self.nbr[i, k]
                 if True:
-                    d = xi - self.x[j]
+                    d = self.nearest_image(xi - self.x[j])
                     rj = self.radius[j]
                     rsum = ri + rj
                     dist2 = d.dot(d)
@@ -508,7 +546,9 @@ class DEM:
 
         v^{n+1/2} = v^n + (dt/2) a^n, x^{n+1} = x^n + dt v^{n+1/2},
         vp = v^{n+1/2} + (dt/2) a^n (same for w, wp).
-        Sets rebuild when a bead has moved more than half the list skin.
+        Sets rebuild when a bead has moved more than half the list skin. On a periodic axis the
+        new position is wrapped into [0, L) (x <- x - L floor(x/L)) and the move is taken to the
+        nearest image.
         Reads f, t, inv_mass, inv_inertia, x_ref; writes v, w, x, vp, wp, rebuild.
         """
         half_skin2 = self.vskin[None] * self.vskin[None]
@@ -518,10 +558,22 @@ class DEM:
                 dw = 0.5 * dt * self.t[i] * self.inv_inertia[i]
                 self.v[i] += dv
                 self.w[i] += dw
-                self.x[i] += dt * self.v[i]
+                xn = self.x[i] + dt * self.v[i]
+                if ti.static(self.has_periodic):
+                    box = self.box[None]
+                    for a in ti.static(range(2)):
+                        if self.per_on[a]:
+                            xn[a] -= box[a] * ti.floor(xn[a] / box[a])
+                            # a division that is not correctly rounded (fast math on a GPU)
+                            # can leave x one ulp outside [0, L): fold it back
+                            if xn[a] < 0.0:
+                                xn[a] += box[a]
+                            if xn[a] >= box[a]:
+                                xn[a] -= box[a]
+                self.x[i] = xn
                 self.vp[i] = self.v[i] + dv
                 self.wp[i] = self.w[i] + dw
-                move = self.x[i] - self.x_ref[i]
+                move = self.nearest_image(self.x[i] - self.x_ref[i])
                 if move.dot(move) > 0.25 * half_skin2:
                     self.rebuild[None] = 1
 
@@ -552,12 +604,17 @@ class DEM:
                 for dy in range(-1, 2):
                     for dx in range(-1, 2):
                         nx_, ny_, nz_ = cc[0] + dx, cc[1] + dy, cc[2] + dz
+                        if ti.static(self.has_periodic):
+                            if self.per_on[0]:
+                                nx_ = (nx_ + g[0]) % g[0]
+                            if self.per_on[1]:
+                                ny_ = (ny_ + g[1]) % g[1]
                         if 0 <= nx_ < g[0] and 0 <= ny_ < g[1] and 0 <= nz_ < g[2]:
                             c = (nz_ * g[1] + ny_) * g[0] + nx_
                             for k in range(self.cell_start[c], self.cell_start[c + 1]):
                                 j = self.cell_list[k]
                                 if j != i:
-                                    d = xi - self.x[j]
+                                    d = self.nearest_image(xi - self.x[j])
                                     reach = ri + self.radius[j] + extra
                                     if d.dot(d) < reach * reach:
                                         if cnt < NB:
@@ -682,7 +739,7 @@ class DEM:
     @ti.kernel
     def park_escaped(self):
         """Take out of the run the beads that left the box through a face without a wall (ejecta
-        over an open top): such a bead gets mass, radius, velocities and forces zero (no
+        over an open top; never through a periodic axis, which has no faces): such a bead gets mass, radius, velocities and forces zero (no
         gravity, contacts, drag, voidage, energy or picture from it any more) and is parked on
         a lattice of pitch 2 d_max from 2 d_max above the top, inside the box's x-y extent (far
         from every bead and wall), in pid order of leaving (serial: deterministic). A bead
@@ -699,6 +756,9 @@ class DEM:
                     out = 2 * a
                 elif xi[a] > box[a]:
                     out = 2 * a + 1
+            if ti.static(self.has_periodic):
+                if out >= 0 and out < 4 and self.per_on[out // 2]:
+                    out = -1  # a periodic axis has no faces (kick_drift keeps x in [0, L))
             if out >= 0 and self.mass[i] > 0.0 and self.wall_on[out] == 0:
                 k = self.n_escaped[None]
                 self.n_escaped[None] = k + 1
@@ -771,7 +831,7 @@ class DEM:
             e = 0.0
             for k in range(self.nbr_n[i]):
                 j = self.nbr[i, k]
-                d = xi - self.x[j]
+                d = self.nearest_image(xi - self.x[j])
                 rsum = ri + self.radius[j]
                 dist2 = d.dot(d)
                 if dist2 < rsum * rsum:

@@ -127,8 +127,12 @@ Boundary conditions (per box face "x-", "x+", "y-", "y+", "z-", "z+")
   p = 0 on the face (Dirichlet for p', T_f = 2 A_f/h^2 in the solver), zero normal gradient
   for every velocity component (ghost = inside value); its normal face velocity is predicted
   and corrected like an interior one.
-A closed box (every face a wall, no inflow) has an all-Neumann pressure problem; PressureSolver
-projects its rhs onto mean zero, so the pressure is defined up to a constant.
+* periodic (both faces of an axis named in ``periodic``, x and/or y): the box wraps; face 0
+  and face n normal to that axis are one face (``_periodic_face`` maps face n onto face 0, so
+  both hold the same value), stencils reach across it (cell -1 is cell n - 1), and the
+  pressure solver wraps likewise.
+A closed box (every face a wall or periodic, no inflow) has an all-Neumann pressure problem;
+PressureSolver projects its rhs onto mean zero, so the pressure is defined up to a constant.
 
 Coupled order of operations within one flow step (the model drives it; this module owns 4-7)
 -------------------------------------------------------------------------------------------
@@ -164,7 +168,7 @@ import taichi as ti
 from .pressure import FACES, PressureSolver
 
 # boundary codes per box face
-WALL, SLIP, OPEN, INFLOW = 0, 1, 2, 3
+WALL, SLIP, OPEN, INFLOW, PERIODIC = 0, 1, 2, 3, 4
 _BC = ti.types.vector(6, ti.i32)
 # No float vector types at module level: ti.types.vector(3, float) would fix `float` to the
 # precision in force at import time (f32 before ti.init), so spacings and gravity are passed
@@ -204,11 +208,27 @@ def _unit(d: ti.template()):
 
 
 @ti.func
-def _face_eps(eps: ti.template(), c: ti.template(), I):
-    """eps on face I of the faces normal to c: mean of the two cells, the one cell on the box."""
+def _periodic_face(bc, c: ti.template(), I, n):
+    """Face I normal to c, with face n of a periodic axis mapped onto face 0 (the same face)."""
+    J = I
+    if bc[2 * c] == PERIODIC and I[c] == n:
+        J[c] = 0
+    return J
+
+
+@ti.func
+def _face_eps(eps: ti.template(), c: ti.template(), I, bc):
+    """eps on face I of the faces normal to c: mean of the two cells, the one cell on the box
+    (on a periodic axis the two cells across the seam)."""
     n = eps.shape[c]
     r = 0.0
-    if I[c] == 0:
+    if bc[2 * c] == PERIODIC and (I[c] == 0 or I[c] == n):
+        lo = I
+        hi = I
+        lo[c] = n - 1
+        hi[c] = 0
+        r = 0.5 * (eps[hi] + eps[lo])
+    elif I[c] == 0:
         r = eps[I]
     elif I[c] == n:
         r = eps[I - _unit(c)]
@@ -221,45 +241,64 @@ def _face_eps(eps: ti.template(), c: ti.template(), I):
 def _q_at(q: ti.template(), c: ti.template(), bc, I):
     """Face component q (faces normal to c) at index I, which may lie one step beyond the box
     in one direction: across a face d != c, ghost = -inside (wall no-slip or inflow) or +inside
-    (free-slip, open); along c (beyond an open face) zero gradient."""
+    (free-slip, open); along c (beyond an open face) zero gradient; across a periodic axis d
+    the value one period (n_d cells) away."""
     J = I
     sgn = 1.0
     for d in ti.static(range(3)):
+        nd = ti.static(q.shape[d] - int(d == c))  # cells along d
         if J[d] < 0:
-            J[d] = 0
-            if ti.static(d != c):
-                if bc[2 * d] == WALL or bc[2 * d] == INFLOW:
-                    sgn = -1.0
+            if bc[2 * d] == PERIODIC:
+                J[d] += nd
+            else:
+                J[d] = 0
+                if ti.static(d != c):
+                    if bc[2 * d] == WALL or bc[2 * d] == INFLOW:
+                        sgn = -1.0
         elif J[d] > q.shape[d] - 1:
-            J[d] = q.shape[d] - 1
-            if ti.static(d != c):
-                if bc[2 * d + 1] == WALL or bc[2 * d + 1] == INFLOW:
-                    sgn = -1.0
+            if bc[2 * d] == PERIODIC:
+                J[d] -= nd
+            else:
+                J[d] = q.shape[d] - 1
+                if ti.static(d != c):
+                    if bc[2 * d + 1] == WALL or bc[2 * d + 1] == INFLOW:
+                        sgn = -1.0
     return sgn * q[J]
 
 
 @ti.func
 def _adv_vel(u: ti.template(), v: ti.template(), w: ti.template(), c: ti.template(),
-             d: ti.template(), I):
+             d: ti.template(), I, bc):
     """Velocity component d at face I of the faces normal to c (d != c): mean of the four
-    nearest d-faces (cells I - e_c and I, clamped to the box along c; d-faces I_d, I_d + 1)."""
+    nearest d-faces (cells I - e_c and I, clamped to the box along c, or wrapped on a periodic
+    axis; d-faces I_d, I_d + 1)."""
     f = ti.static((u, v, w)[d])
     n = f.shape[c]
     lo = I - _unit(c)
     hi = I
-    lo[c] = ti.max(lo[c], 0)
-    hi[c] = ti.min(hi[c], n - 1)
+    if bc[2 * c] == PERIODIC:
+        lo[c] = (lo[c] + n) % n
+        hi[c] = hi[c] % n
+    else:
+        lo[c] = ti.max(lo[c], 0)
+        hi[c] = ti.min(hi[c], n - 1)
     ed = _unit(d)
     return 0.25 * (f[lo] + f[hi] + f[lo + ed] + f[hi + ed])
 
 
 @ti.func
-def _grad_p(p: ti.template(), c: ti.template(), I, h):
-    """(G p)_f on face I normal to c: (p_hi - p_lo)/h inside; p = 0 half a cell beyond on the
-    box faces (used on open faces only)."""
+def _grad_p(p: ti.template(), c: ti.template(), I, h, bc):
+    """(G p)_f on face I normal to c: (p_hi - p_lo)/h inside and across a periodic seam; p = 0
+    half a cell beyond on the other box faces (used on open faces only)."""
     n = p.shape[c]
     r = 0.0
-    if I[c] == 0:
+    if bc[2 * c] == PERIODIC and (I[c] == 0 or I[c] == n):
+        lo = I
+        hi = I
+        lo[c] = n - 1
+        hi[c] = 0
+        r = (p[hi] - p[lo]) / h
+    elif I[c] == 0:
         r = p[I] / (0.5 * h)
     elif I[c] == n:
         r = -p[I - _unit(c)] / (0.5 * h)
@@ -270,9 +309,12 @@ def _grad_p(p: ti.template(), c: ti.template(), I, h):
 
 @ti.func
 def _face_kind(bc, c: ti.template(), I, n):
-    """-1 for an interior face, else the boundary code of the box face it lies on."""
+    """-1 for an interior face (periodic seams included), else the boundary code of the box
+    face it lies on."""
     kind = -1
-    if I[c] == 0:
+    if bc[2 * c] == PERIODIC:
+        kind = -1
+    elif I[c] == 0:
         kind = bc[2 * c]
     elif I[c] == n:
         kind = bc[2 * c + 1]
@@ -320,9 +362,10 @@ def _predict_component(c: ti.template(), q: ti.template(), beta: ti.template(),
                        eps: ti.template(), p: ti.template(), bc, h, rho, mu, gc, dt,
                        u_in, qs: ti.template()):
     n = eps.shape[c]
-    for I in ti.grouped(qs):
+    for K in ti.grouped(qs):
+        I = _periodic_face(bc, c, K, n)
         kind = _face_kind(bc, c, I, n)
-        ef = _face_eps(eps, c, I)
+        ef = _face_eps(eps, c, I, bc)
         val = 0.0
         if kind == WALL or kind == SLIP:
             val = 0.0
@@ -336,7 +379,7 @@ def _predict_component(c: ti.template(), q: ti.template(), beta: ti.template(),
                 if ti.static(d == c):
                     a[d] = q0
                 else:
-                    a[d] = _adv_vel(u, v, w, c, d, I)
+                    a[d] = _adv_vel(u, v, w, c, d, I, bc)
             kappa = _diffusion_scale(a, h, mu / rho, dt)
             adv = 0.0
             lap = 0.0
@@ -352,12 +395,12 @@ def _predict_component(c: ti.template(), q: ti.template(), beta: ti.template(),
                 t -= nu_num * d2 / (h[d] * h[d])
                 adv += t
                 lap += d2 / (h[d] * h[d])
-            rhs = ef * (rho * q0 / dt - rho * adv + mu * lap - _grad_p(p, c, I, h[c]) + rho * gc) \
+            rhs = ef * (rho * q0 / dt - rho * adv + mu * lap - _grad_p(p, c, I, h[c], bc) + rho * gc) \
                 + bv[I]
             if ti.static(has_ib):
                 rhs += fib[I]
             val = rhs / (ef * rho / dt + beta[I])
-        qs[I] = val
+        qs[K] = val
 
 
 @ti.kernel
@@ -380,39 +423,41 @@ def _predict(u: ti.template(), v: ti.template(), w: ti.template(), eps: ti.templ
 
 
 @ti.func
-def _coeff_component(c: ti.template(), eps: ti.template(), beta: ti.template(), rho, dt,
+def _coeff_component(c: ti.template(), eps: ti.template(), beta: ti.template(), rho, dt, bc,
                      a: ti.template()):
-    for I in ti.grouped(a):
-        ef = _face_eps(eps, c, I)
-        a[I] = ef * ef / (ef * rho / dt + beta[I])
+    n = eps.shape[c]
+    for K in ti.grouped(a):
+        I = _periodic_face(bc, c, K, n)
+        ef = _face_eps(eps, c, I, bc)
+        a[K] = ef * ef / (ef * rho / dt + beta[I])
 
 
 @ti.kernel
 def _assemble(eps: ti.template(), eps_old: ti.template(), u_star: ti.template(),
               v_star: ti.template(), w_star: ti.template(), beta_x: ti.template(),
-              beta_y: ti.template(), beta_z: ti.template(), hx: float, hy: float, hz: float,
-              rho: float, dt: float, a_x: ti.template(), a_y: ti.template(), a_z: ti.template(),
-              b: ti.template(), pc: ti.template()):
+              beta_y: ti.template(), beta_z: ti.template(), bc: _BC, hx: float, hy: float,
+              hz: float, rho: float, dt: float, a_x: ti.template(), a_y: ti.template(),
+              a_z: ti.template(), b: ti.template(), pc: ti.template()):
     """Pressure-correction problem (step 2): A_f = eps_f^2/(eps_f rho/dt + beta_f),
     b = D(eps_f u*) + (eps - eps_old)/dt, p' = 0 (start value).
     Reads eps, eps_old, u_star, v_star, w_star, beta_*; writes a_x, a_y, a_z, b, pc."""
     h = ti.Vector([hx, hy, hz])
-    _coeff_component(0, eps, beta_x, rho, dt, a_x)
-    _coeff_component(1, eps, beta_y, rho, dt, a_y)
-    _coeff_component(2, eps, beta_z, rho, dt, a_z)
+    _coeff_component(0, eps, beta_x, rho, dt, bc, a_x)
+    _coeff_component(1, eps, beta_y, rho, dt, bc, a_y)
+    _coeff_component(2, eps, beta_z, rho, dt, bc, a_z)
     for I in ti.grouped(b):
-        b[I] = _div_cell(eps, u_star, v_star, w_star, h, I) + (eps[I] - eps_old[I]) / dt
+        b[I] = _div_cell(eps, u_star, v_star, w_star, h, I, bc) + (eps[I] - eps_old[I]) / dt
         pc[I] = 0.0
 
 
 @ti.func
-def _div_cell(eps: ti.template(), u: ti.template(), v: ti.template(), w: ti.template(), h, I):
+def _div_cell(eps: ti.template(), u: ti.template(), v: ti.template(), w: ti.template(), h, I, bc):
     """D(eps_f u) of cell I, 1/s."""
     s = 0.0
     for c in ti.static(range(3)):
         f = ti.static((u, v, w)[c])
         e = _unit(c)
-        s += (_face_eps(eps, c, I + e) * f[I + e] - _face_eps(eps, c, I) * f[I]) / h[c]
+        s += (_face_eps(eps, c, I + e, bc) * f[I + e] - _face_eps(eps, c, I, bc) * f[I]) / h[c]
     return s
 
 
@@ -420,13 +465,14 @@ def _div_cell(eps: ti.template(), u: ti.template(), v: ti.template(), w: ti.temp
 def _correct_component(c: ti.template(), qs: ti.template(), eps: ti.template(),
                        beta: ti.template(), pc: ti.template(), bc, h, rho, dt, q: ti.template()):
     n = eps.shape[c]
-    for I in ti.grouped(q):
+    for K in ti.grouped(q):
+        I = _periodic_face(bc, c, K, n)
         kind = _face_kind(bc, c, I, n)
         val = qs[I]
         if kind == -1 or kind == OPEN:
-            ef = _face_eps(eps, c, I)
-            val -= ef / (ef * rho / dt + beta[I]) * _grad_p(pc, c, I, h[c])
-        q[I] = val
+            ef = _face_eps(eps, c, I, bc)
+            val -= ef / (ef * rho / dt + beta[I]) * _grad_p(pc, c, I, h[c], bc)
+        q[K] = val
 
 
 @ti.kernel
@@ -447,14 +493,14 @@ def _correct(u_star: ti.template(), v_star: ti.template(), w_star: ti.template()
 
 @ti.kernel
 def _max_div(eps: ti.template(), eps_old: ti.template(), u: ti.template(), v: ti.template(),
-             w: ti.template(), hx: float, hy: float, hz: float, dt: float,
+             w: ti.template(), bc: _BC, hx: float, hy: float, hz: float, dt: float,
              out: ti.template()):
     """out[None] = max over cells of |D(eps_f u) + (eps - eps_old)/dt|.
     Reads eps, eps_old, u, v, w; writes out."""
     h = ti.Vector([hx, hy, hz])
     out[None] = 0.0
     for I in ti.grouped(eps):
-        r = _div_cell(eps, u, v, w, h, I) + (eps[I] - eps_old[I]) / dt
+        r = _div_cell(eps, u, v, w, h, I, bc) + (eps[I] - eps_old[I]) / dt
         ti.atomic_max(out[None], ti.abs(r))
 
 
@@ -468,12 +514,14 @@ class FlowSolver:
     p = 0); inflow: None, a superficial velocity U (m/s) or a ramp [[t, U], ...] entering
     through z-; solver: "jacobi" | "cg" | "mgpcg"; tol: relative residual of the pressure
     solve; max_iter: its iteration cap; free_slip: False, True (every wall) or the wall faces
-    that are free-slip for the gas.
+    that are free-slip for the gas. The grid's periodic axes (Grid(periodic=...)) wrap; their
+    faces must not be walls.
     """
 
     def __init__(self, grid, rho: float, mu: float, gravity=(0.0, 0.0, -9.81),
                  walls=("x-", "x+", "y-", "y+", "z-"), inflow=None, solver: str = "mgpcg",
                  tol: float = 1e-8, max_iter: int = 500, free_slip=False):
+        periodic = tuple(getattr(grid, "periodic", ()))
         self.grid = grid
         self.rho, self.mu = float(rho), float(mu)
         if not self.rho > 0.0 or self.mu < 0.0:
@@ -486,20 +534,25 @@ class FlowSolver:
         slip = set(walls if free_slip is True else (free_slip or ()))
         if slip - walls:
             raise ValueError(f"free_slip: {sorted(slip - walls)} are not walls")
+        both = sorted(f for f in walls if FACES.index(f) // 2 in periodic)
+        if both:
+            raise ValueError(f"walls {both} lie on periodic axes")
         self.inflow = inflow
         codes = []
         for face in FACES:
-            if face == "z-" and inflow is not None:
+            if FACES.index(face) // 2 in periodic:
+                codes.append(PERIODIC)
+            elif face == "z-" and inflow is not None:
                 codes.append(INFLOW)
             elif face in walls:
                 codes.append(SLIP if face in slip else WALL)
             else:
                 codes.append(OPEN)
         self.bc_codes = tuple(codes)
-        self.bc = {f: ("wall", "free-slip", "open", "inflow")[k] for f, k in zip(FACES, codes)}
+        self.bc = {f: ("wall", "free-slip", "open", "inflow", "periodic")[k] for f, k in zip(FACES, codes)}
         self.tol, self.max_iter = float(tol), int(max_iter)
         bc = {f: ("dirichlet", 0.0) for f, k in zip(FACES, codes) if k == OPEN}
-        self.pressure = PressureSolver(grid.shape, grid.h, bc=bc, method=solver)
+        self.pressure = PressureSolver(grid.shape, grid.h, bc=bc, method=solver, periodic=periodic)
         self._out = ti.field(float, ())
         self.last_dt = None
 
@@ -524,7 +577,7 @@ class FlowSolver:
         g, s = self.grid, self.pressure
         h = g.h
         _assemble(g.eps, g.eps_old, g.u_star, g.v_star, g.w_star, g.beta_x, g.beta_y, g.beta_z,
-                  *h, self.rho, float(dt), s.a_x, s.a_y, s.a_z, s.b, s.p)
+                  ti.Vector(self.bc_codes, ti.i32), *h, self.rho, float(dt), s.a_x, s.a_y, s.a_z, s.b, s.p)
         iters, res = s.solve(tol=self.tol, max_iter=self.max_iter)
         _correct(g.u_star, g.v_star, g.w_star, g.eps, g.beta_x, g.beta_y, g.beta_z, s.p,
                  ti.Vector(self.bc_codes, ti.i32), *h, self.rho, float(dt), g.u, g.v, g.w, g.p)
@@ -573,7 +626,7 @@ class FlowSolver:
         if dt is None:
             raise ValueError("max_divergence: no step taken yet; pass dt")
         g = self.grid
-        _max_div(g.eps, g.eps_old, g.u, g.v, g.w, *g.h, dt, self._out)
+        _max_div(g.eps, g.eps_old, g.u, g.v, g.w, ti.Vector(self.bc_codes, ti.i32), *g.h, dt, self._out)
         return float(self._out[None])
 
     def pressure_drop(self) -> float:

@@ -21,6 +21,10 @@ Face fields, the normal velocity component on the faces normal to each axis:
     f_ib_x, f_ib_y, f_ib_z  immersed-boundary force density on faces, N/m^3 (intruder)
 The drag source in the gas momentum equation is s_p = bv - beta u (semi-implicit
 in u: per-face beta and bv). Velocities in m/s, SI everywhere.
+
+Periodic axes (``periodic``, x and/or y): the box wraps along them; face 0 and face n of the
+faces normal to such an axis are one face (the arrays keep both; every kernel that writes
+face 0 writes face n with the same value), and cell -1 is cell n - 1.
 """
 import numpy as np
 import taichi as ti
@@ -30,8 +34,9 @@ import taichi as ti
 class Grid:
     """MAC grid fields for one scene; nothing is allocated for a scene without [fluid]."""
 
-    def __init__(self, cells, size, ib: bool = False):
+    def __init__(self, cells, size, ib: bool = False, periodic=()):
         nx, ny, nz = (int(c) for c in cells)
+        self.periodic = tuple(a for a in (0, 1) if "xy"[a] in periodic or a in periodic)
         self.shape = (nx, ny, nz)
         self.size = tuple(float(s) for s in size)
         self.h = tuple(self.size[a] / self.shape[a] for a in range(3))

@@ -15,7 +15,9 @@ Boundary faces of the box ("x-", "x+", "y-", "y+", "z-", "z+"):
 
 * ``("neumann",)`` / ``"neumann"``: zero normal flux, the boundary face contributes nothing;
 * ``("dirichlet", p_bc)``: the value ``p_bc`` sits on the face, half a cell from the centre,
-  flux ``a_f (p_bc - p_c) / (h * h/2)``, i.e. ``T_f = 2 a_f / h^2`` to a ghost value ``p_bc``.
+  flux ``a_f (p_bc - p_c) / (h * h/2)``, i.e. ``T_f = 2 a_f / h^2`` to a ghost value ``p_bc``;
+* periodic (the axes in ``periodic``, x = 0 and/or y = 1): face 0 and face n are one face, its
+  conductance ``T = a_0 / h^2`` couples cell 0 to cell n - 1 (``a`` is read on face 0 only).
 
 The solvers work on the positive form ``L p = g - b`` with ``(L p)_c = D_c p_c - sum T_f p_nb``,
 ``D_c = sum_f T_f`` (boundary faces included, Neumann ones are zero) and
@@ -48,11 +50,16 @@ Methods
   grids this equals re-discretising (2) with the coarse spacing; 1 would be the Galerkin
   operator of piecewise-constant prolongation, which under-corrects smooth errors by 2x).
   Restriction sums the fine residuals of the children, prolongation injects (adds the coarse
-  correction to every child). Smoother: red-black Gauss-Seidel, ``mg_sweeps`` (default 3)
+  correction to every child). A periodic direction is coarsened only while its count is a
+  multiple of 4 (so every level keeps an even count: red-black colouring across the seam); a
+  periodic count with few factors of 2 leaves a large coarsest level and costs iterations
+  (measured, tol 1e-8: 30 x 30 x 60 periodic in x, y: 30 iterations on a 30 x 30 x 2 coarsest
+  level, against 6 for 32 x 32 x 64 or for walls): choose 4 * 2^k cells along a periodic axis. Smoother: red-black Gauss-Seidel, ``mg_sweeps`` (default 3)
   (red, black) pairs before and the mirrored (black, red) pairs after the coarse correction,
   so the V-cycle is a symmetric operator and CG stays valid (measured to 1e-10 on 64^3:
   1 pair per side 34 iterations, 2 pairs 13, 3 pairs 9, the fastest in wall time).
-  Coarsening stops when every direction has at most 2 cells; that level gets
+  Coarsening stops when no direction can be coarsened (at most 2 cells, or a periodic count
+  that is not a multiple of 4); that level gets
   ``coarse_sweeps`` (default 8) (RB) pairs followed by as many (BR) pairs (palindromic, so
   symmetric). Measured on the manufactured problem of the tests: 6-8 iterations from 16^3 to
   128^3 at tol 1e-8; Jacobi-PCG 110, 220, 440 from 16^3 to 64^3.
@@ -119,6 +126,7 @@ _RR, _FF, _RZ, _RZN, _DQ, _ALPHA, _BETA, _SUM, _DMIN = range(9)
 _NSCAL = 9
 
 _A3 = ti.types.ndarray(ndim=3)
+_PER = ti.types.vector(3, ti.i32)  # 1 on a periodic axis
 _A1 = ti.types.ndarray(ndim=1)
 
 # Loop shape used by every kernel below: the outermost (parallel) loop runs over the (i, j)
@@ -145,18 +153,27 @@ class SolverNotConverged(RuntimeError):
 
 @ti.func
 def _lap(Tx: ti.template(), Ty: ti.template(), Tz: ti.template(), diag: ti.template(),
-         x: ti.template(), i, j, k):
-    """(L x)_ijk = D_c x_c - sum over interior faces T_f x_nb  (positive form of (2))."""
+         x: ti.template(), i, j, k, per):
+    """(L x)_ijk = D_c x_c - sum over interior (and periodic) faces T_f x_nb  (positive form
+    of (2))."""
     nx, ny, nz = x.shape[0], x.shape[1], x.shape[2]
     s = diag[i, j, k] * x[i, j, k]
     if i > 0:
         s -= Tx[i, j, k] * x[i - 1, j, k]
+    elif per[0]:
+        s -= Tx[0, j, k] * x[nx - 1, j, k]
     if i < nx - 1:
         s -= Tx[i + 1, j, k] * x[i + 1, j, k]
+    elif per[0]:
+        s -= Tx[nx, j, k] * x[0, j, k]
     if j > 0:
         s -= Ty[i, j, k] * x[i, j - 1, k]
+    elif per[1]:
+        s -= Ty[i, 0, k] * x[i, ny - 1, k]
     if j < ny - 1:
         s -= Ty[i, j + 1, k] * x[i, j + 1, k]
+    elif per[1]:
+        s -= Ty[i, ny, k] * x[i, 0, k]
     if k > 0:
         s -= Tz[i, j, k] * x[i, j, k - 1]
     if k < nz - 1:
@@ -167,7 +184,7 @@ def _lap(Tx: ti.template(), Ty: ti.template(), Tz: ti.template(), diag: ti.templ
 @ti.func
 def _gs_colour(f: ti.template(), Tx: ti.template(), Ty: ti.template(), Tz: ti.template(),
                diag: ti.template(), x: ti.template(), colour: ti.template(),
-               serial: ti.template()):
+               serial: ti.template(), per):
     """Gauss-Seidel on the cells with (i+j+k) % 2 == colour: x_c += (f - L x)_c / D_c, i.e.
     x_c = (f_c + sum T_f x_nb) / D_c. One colour couples only to the other, so the update is
     order-independent (deterministic)."""
@@ -178,7 +195,7 @@ def _gs_colour(f: ti.template(), Tx: ti.template(), Ty: ti.template(), Tz: ti.te
         k0 = (i + j + colour) % 2
         for kh in range((nz - k0 + 1) // 2):
             k = k0 + 2 * kh
-            x[i, j, k] += (f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k)) / diag[i, j, k]
+            x[i, j, k] += (f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k, per)) / diag[i, j, k]
 
 
 @ti.func
@@ -282,7 +299,7 @@ def _norm2(x: _A3, slot: ti.i32, scal: _A1):
 
 
 @ti.kernel
-def _residual(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, r: _A3, scal: _A1):
+def _residual(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, r: _A3, scal: _A1):
     """r = f - L x, scal[_RR] = ||r||^2. Reads f, x, T*, diag; writes r, scal[_RR]."""
     nx, ny, nz = x.shape[0], x.shape[1], x.shape[2]
     scal[_RR] = 0.0
@@ -290,7 +307,7 @@ def _residual(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, r: _A3, scal
         i, j = ij // ny, ij % ny
         s = 0.0
         for k in range(nz):
-            v = f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k)
+            v = f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k, per)
             r[i, j, k] = v
             s += v * v
         scal[_RR] += s
@@ -299,7 +316,7 @@ def _residual(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, r: _A3, scal
 # ----------------------------------------------------------------------------- Jacobi
 
 @ti.kernel
-def _jacobi_pair(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, w: float,
+def _jacobi_pair(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, w: float,
                  x: _A3, xn: _A3, scal: _A1):
     """Two weighted Jacobi sweeps x -> xn -> x with y_new = y + w (f - L y) / D;
     scal[_RR] = ||f - L xn||^2 (residual of the intermediate iterate).
@@ -308,14 +325,14 @@ def _jacobi_pair(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, w: float,
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         for k in range(nz):
-            v = f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k)
+            v = f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k, per)
             xn[i, j, k] = x[i, j, k] + w * v / diag[i, j, k]
     scal[_RR] = 0.0
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
         for k in range(nz):
-            v = f[i, j, k] - _lap(Tx, Ty, Tz, diag, xn, i, j, k)
+            v = f[i, j, k] - _lap(Tx, Ty, Tz, diag, xn, i, j, k, per)
             x[i, j, k] = xn[i, j, k] + w * v / diag[i, j, k]
             s += v * v
         scal[_RR] += s
@@ -324,7 +341,7 @@ def _jacobi_pair(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, w: float,
 # ----------------------------------------------------------------------------- CG pieces
 
 @ti.kernel
-def _cg_step(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, d: _A3, q: _A3, x: _A3, r: _A3,
+def _cg_step(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, d: _A3, q: _A3, x: _A3, r: _A3,
              scal: _A1):
     """The CG step along d: q = L d, alpha = (r.z) / (d.q) (0 if d.q = 0), x += alpha d,
     r -= alpha q, scal[_RR] = ||r||^2.
@@ -335,7 +352,7 @@ def _cg_step(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, d: _A3, q: _A3, x: _A3, r: _A
         i, j = ij // ny, ij % ny
         s = 0.0
         for k in range(nz):
-            v = _lap(Tx, Ty, Tz, diag, d, i, j, k)
+            v = _lap(Tx, Ty, Tz, diag, d, i, j, k, per)
             q[i, j, k] = v
             s += v * d[i, j, k]
         scal[_DQ] += s
@@ -389,7 +406,7 @@ def _cg_direction(diag: _A3, r: _A3, restart: ti.i32, jacobi: ti.template(),
 # ----------------------------------------------------------------------------- multigrid pieces
 
 @ti.kernel
-def _mg_down(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, rx: ti.i32, ry: ti.i32,
+def _mg_down(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, rx: ti.i32, ry: ti.i32,
              rz: ti.i32, sweeps: ti.template(), serial: ti.template(), x: _A3, fc: _A3):
     """Descending half of the V-cycle on one level: x = 0, `sweeps` Gauss-Seidel pairs
     (red, black), then fc_I = sum over the children c of coarse cell I of (f - L x)_c
@@ -398,8 +415,8 @@ def _mg_down(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, rx: ti.i32, ry: ti.i3
     Reads f, T*, diag; writes x, fc."""
     _zero(x, serial)
     for _ in ti.static(range(sweeps)):
-        _gs_colour(f, Tx, Ty, Tz, diag, x, 0, serial)
-        _gs_colour(f, Tx, Ty, Tz, diag, x, 1, serial)
+        _gs_colour(f, Tx, Ty, Tz, diag, x, 0, serial, per)
+        _gs_colour(f, Tx, Ty, Tz, diag, x, 1, serial, per)
     nx, ny, nz = x.shape[0], x.shape[1], x.shape[2]
     ncx, ncy, ncz = fc.shape[0], fc.shape[1], fc.shape[2]
     ti.loop_config(serialize=serial)
@@ -412,13 +429,13 @@ def _mg_down(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, rx: ti.i32, ry: ti.i3
                     for c in range(rz):
                         i, j, k = rx * I + a, ry * J + b, rz * K + c
                         if i < nx and j < ny and k < nz:
-                            s += f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k)
+                            s += f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k, per)
             fc[I, J, K] = s
 
 
 @ti.kernel
 def _mg_up(xc: _A3, rx: ti.i32, ry: ti.i32, rz: ti.i32, f: _A3, Tx: _A3, Ty: _A3, Tz: _A3,
-           diag: _A3, sweeps: ti.template(), serial: ti.template(), x: _A3):
+           diag: _A3, per: _PER, sweeps: ti.template(), serial: ti.template(), x: _A3):
     """Ascending half of the V-cycle on one level: x_c += xc_{parent(c)} (piecewise-constant
     prolongation), then `sweeps` Gauss-Seidel pairs (black, red), the mirror of _mg_down.
     Reads xc, f, T*, diag; reads and writes x."""
@@ -429,13 +446,13 @@ def _mg_up(xc: _A3, rx: ti.i32, ry: ti.i32, rz: ti.i32, f: _A3, Tx: _A3, Ty: _A3
         for k in range(nz):
             x[i, j, k] += xc[i // rx, j // ry, k // rz]
     for _ in ti.static(range(sweeps)):
-        _gs_colour(f, Tx, Ty, Tz, diag, x, 1, serial)
-        _gs_colour(f, Tx, Ty, Tz, diag, x, 0, serial)
+        _gs_colour(f, Tx, Ty, Tz, diag, x, 1, serial, per)
+        _gs_colour(f, Tx, Ty, Tz, diag, x, 0, serial, per)
 
 
 @ti.kernel
-def _mg_coarsest(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, sweeps: ti.i32, x: _A3):
-    """Coarsest level (at most 2 cells per direction): x = 0, `sweeps` Gauss-Seidel pairs
+def _mg_coarsest(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, sweeps: ti.i32, x: _A3):
+    """Coarsest level (at most 2 cells per direction without periodic axes): x = 0, `sweeps` Gauss-Seidel pairs
     (red, black) and then `sweeps` pairs (black, red) - a palindromic, hence symmetric,
     sequence - on one thread. Reads f, T*, diag; writes x."""
     nx, ny, nz = x.shape[0], x.shape[1], x.shape[2]
@@ -448,7 +465,7 @@ def _mg_coarsest(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, sweeps: ti.i32, x
                 colour = ti.select(h < sweeps, cc, 1 - cc)
                 for i, j, k in ti.ndrange(nx, ny, nz):
                     if (i + j + k) % 2 == colour:
-                        x[i, j, k] += ((f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k))
+                        x[i, j, k] += ((f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, i, j, k, per))
                                        / diag[i, j, k])
 
 
@@ -495,21 +512,26 @@ def _coarsen_coeffs(Tx: _A3, Ty: _A3, Tz: _A3, rx: ti.i32, ry: ti.i32, rz: ti.i3
 @ti.kernel
 def _load_coeffs(a_x: ti.template(), a_y: ti.template(), a_z: ti.template(),
                  ihx2: float, ihy2: float, ihz2: float, dxm: ti.i32, dxp: ti.i32,
-                 dym: ti.i32, dyp: ti.i32, dzm: ti.i32, dzp: ti.i32,
+                 dym: ti.i32, dyp: ti.i32, dzm: ti.i32, dzp: ti.i32, per: _PER,
                  Tx: _A3, Ty: _A3, Tz: _A3):
     """T_f = a_f / h^2 on interior faces; on boundary faces 2 a_f / h^2 if Dirichlet (d* = 1),
-    0 if Neumann. Reads a_x, a_y, a_z (fields); writes Tx, Ty, Tz."""
+    0 if Neumann; a periodic seam (faces 0 and n) a_0 / h^2. Reads a_x, a_y, a_z (fields);
+    writes Tx, Ty, Tz."""
     nx, ny, nz = Tx.shape[0] - 1, Tx.shape[1], Tx.shape[2]
     for i, j, k in Tx:
         v = a_x[i, j, k] * ihx2
-        if i == 0:
+        if per[0] and (i == 0 or i == nx):
+            v = a_x[0, j, k] * ihx2
+        elif i == 0:
             v *= 2.0 * dxm
         elif i == nx:
             v *= 2.0 * dxp
         Tx[i, j, k] = v
     for i, j, k in Ty:
         v = a_y[i, j, k] * ihy2
-        if j == 0:
+        if per[1] and (j == 0 or j == ny):
+            v = a_y[i, 0, k] * ihy2
+        elif j == 0:
             v *= 2.0 * dym
         elif j == ny:
             v *= 2.0 * dyp
@@ -609,7 +631,7 @@ class PressureSolver:
     def __init__(self, shape, spacing, bc=None, method: str = "mgpcg", *,
                  reuse_coefficients: bool = False, mg_sweeps: int = 3,
                  coarse_sweeps: int = 8, mg_scale: float = 2.0,
-                 jacobi_weight: float | None = None):
+                 jacobi_weight: float | None = None, periodic=()):
         shape = tuple(int(n) for n in shape)
         spacing = tuple(float(h) for h in spacing)
         if len(shape) != 3 or min(shape) < 1:
@@ -619,7 +641,22 @@ class PressureSolver:
         if method not in METHODS:
             raise ValueError(f"method = {method!r} is not one of {', '.join(METHODS)}")
         self.shape, self.spacing, self.method = shape, spacing, method
+        per = [0, 0, 0]
+        for a in periodic:
+            a = "xyz".index(a) if isinstance(a, str) else int(a)
+            if a not in (0, 1):
+                raise ValueError(f"periodic = {list(periodic)}: only x (0) and y (1) may wrap")
+            per[a] = 1
         self.bc = _parse_bc(bc)
+        named = sorted(f for f in FACES if per[FACES.index(f) // 2] and self.bc[f][0] == "dirichlet")
+        if named:
+            raise ValueError(f"bc: faces {named} lie on periodic axes (they have no boundary condition)")
+        odd = [("xyz"[a], shape[a]) for a in range(3) if per[a] and shape[a] % 2]
+        if odd and method == "mgpcg":
+            raise ValueError(f"periodic axes need an even cell count for the multigrid's red-black "
+                             f"smoother: {odd}")
+        self.periodic = tuple(a for a in range(3) if per[a])
+        self._pv = ti.Vector(per, ti.i32)
         self.singular = all(k == "neumann" for k, _ in self.bc.values())
         self.reuse_coefficients = bool(reuse_coefficients)
         self.mg_sweeps, self.coarse_sweeps = int(mg_sweeps), int(coarse_sweeps)
@@ -647,8 +684,11 @@ class PressureSolver:
         self._levels = [fine]
         if method == "mgpcg":
             cur = shape
-            while max(cur) > 2:
-                ratio = tuple(2 if n > 2 else 1 for n in cur)
+            while True:
+                ratio = tuple((2 if n % 4 == 0 else 1) if per[a] else (2 if n > 2 else 1)
+                              for a, n in enumerate(cur))
+                if max(ratio) == 1:
+                    break
                 cur = tuple((n + r - 1) // r for n, r in zip(cur, ratio))
                 self._levels.append(_Level(cur, ratio=ratio))
         self._coeffs_valid = False
@@ -715,7 +755,7 @@ class PressureSolver:
         hx, hy, hz = self.spacing
         dflags = [int(self.bc[face][0] == "dirichlet") for face in FACES]
         _load_coeffs(self.a_x, self.a_y, self.a_z, 1.0 / hx ** 2, 1.0 / hy ** 2, 1.0 / hz ** 2,
-                     *dflags, lev.Tx, lev.Ty, lev.Tz)
+                     *dflags, self._pv, lev.Tx, lev.Ty, lev.Tz)
         _build_diag(lev.Tx, lev.Ty, lev.Tz, lev.diag)
         for fine, coarse in zip(self._levels[:-1], self._levels[1:]):
             _coarsen_coeffs(fine.Tx, fine.Ty, fine.Tz, *coarse.ratio, 1.0 / self.mg_scale,
@@ -731,7 +771,7 @@ class PressureSolver:
     def _true_residual(self, ff):
         """r = f - L x; returns ||r|| / ||f||."""
         lev = self._levels[0]
-        _residual(self._f, self._x, lev.Tx, lev.Ty, lev.Tz, lev.diag, self._r, self._scal)
+        _residual(self._f, self._x, lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._r, self._scal)
         return math.sqrt(max(float(self._scal.to_numpy()[_RR]), 0.0) / ff)
 
     def _solve_jacobi(self, tol, max_iter, check_every, ff):
@@ -741,7 +781,7 @@ class PressureSolver:
         while rel > tol and it < max_iter:
             n = min(check_every, max_iter - it)
             for _ in range((n + 1) // 2):  # two sweeps per launch
-                _jacobi_pair(self._f, lev.Tx, lev.Ty, lev.Tz, lev.diag, self.jacobi_weight,
+                _jacobi_pair(self._f, lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self.jacobi_weight,
                              self._x, self._z, self._scal)
             it += 2 * ((n + 1) // 2)
             if self.singular:
@@ -764,7 +804,7 @@ class PressureSolver:
             while it < max_iter:
                 n = min(check_every, max_iter - it)
                 for _ in range(n):
-                    _cg_step(lev.Tx, lev.Ty, lev.Tz, lev.diag, self._d, self._q, self._x,
+                    _cg_step(lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._d, self._q, self._x,
                              self._r, self._scal)
                     if mg:
                         self._vcycle()
@@ -784,10 +824,10 @@ class PressureSolver:
         levels = self._levels
         nu = self.mg_sweeps
         for fine, coarse in zip(levels[:-1], levels[1:]):
-            _mg_down(fine.f, fine.Tx, fine.Ty, fine.Tz, fine.diag, *coarse.ratio, nu,
+            _mg_down(fine.f, fine.Tx, fine.Ty, fine.Tz, fine.diag, self._pv, *coarse.ratio, nu,
                      fine.serial, fine.x, coarse.f)
         c = levels[-1]
-        _mg_coarsest(c.f, c.Tx, c.Ty, c.Tz, c.diag, self.coarse_sweeps, c.x)
+        _mg_coarsest(c.f, c.Tx, c.Ty, c.Tz, c.diag, self._pv, self.coarse_sweeps, c.x)
         for fine, coarse in zip(reversed(levels[:-1]), reversed(levels[1:])):
-            _mg_up(coarse.x, *coarse.ratio, fine.f, fine.Tx, fine.Ty, fine.Tz, fine.diag, nu,
+            _mg_up(coarse.x, *coarse.ratio, fine.f, fine.Tx, fine.Ty, fine.Tz, fine.diag, self._pv, nu,
                    fine.serial, fine.x)

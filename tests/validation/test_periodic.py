@@ -1,0 +1,220 @@
+"""Periodic side boundaries (domain.periodic = ["x", "y"]): beads, gas and exchange wrap.
+
+References:
+- DEM: translation invariance. A head-on collision across the x seam (the beads on both sides
+  of x = 0) while both beads also cross the y seam gives the same velocities, to round-off
+  (1e-9 relative), as the same collision shifted by half a box into the interior; positions
+  stay in [0, L) and total momentum is kept to round-off.
+- Gas: gravity-driven flow along a periodic x between two no-slip walls (y = 0, H), free-slip
+  in z, a closed box: the steady profile is the plane Poiseuille parabola
+  u(y) = g y (H - y) / (2 nu), within 1% of its peak at 16 cells across (second-order scheme,
+  the channel-flow test's tolerance), the same on every x-face (the seam face included).
+- Pressure: div(a grad p) = b, periodic in x and y (Neumann z = 0, Dirichlet z = 1) with the
+  manufactured p = sin(2 pi x) cos(2 pi y) cos(pi z/2), a = 1 + sin(2 pi x)/2 on the unit cube:
+  observed order 2 +- 0.2 between 16^3, 32^3 and 64^3 (the walled Poisson test's criterion),
+  CG and MGPCG agree to the tolerance, MGPCG iterations within 1.5x from 16^3 to 64^3.
+- Exchange: the CIC voidage of beads straddling the seams adds up to the bead volume
+  (round-off); the same beads shifted by one cell along x give the voidage field rolled by
+  one cell (round-off); the drag on the beads is minus the gas source summed over the faces
+  (round-off), with face n of a periodic axis counted once (it is face 0).
+- Scene checks: walls on a periodic axis, an intruder, an odd mgpcg cell count along a
+  periodic axis, a periodic axis under 3 neighbour cells and the fcc start lattice are refused
+  with the key named; so are beads cut by a wall (a periodic bed read into a walled box).
+"""
+import numpy as np
+import pytest
+
+from dem_helpers import scene_from, started_model
+from dpib_taichi.errors import SceneError
+from dpib_taichi.physics.fluid.flow import FlowSolver, flow_dt
+from dpib_taichi.physics.fluid.grid import Grid
+from dpib_taichi.scene import toml_text
+from dpib_taichi.scene.load import load_scene
+
+L = 0.004
+CONTACT = dict(k_n=100.0, e_n=0.9, e_t=0.33, friction=0.1)
+
+
+def test_collision_across_the_seams_equals_one_inside():
+    # pair A: beads at x = 0.35 mm and x = 3.65 mm, 0.7 mm apart across x = 0, closing at
+    # 0.2 m/s; pair B: the same, shifted by (L/2, L/2); both drift at 0.5 m/s in y, so pair A
+    # also crosses y = L during the run
+    a = [[0.00035, 0.0035, 0.002], [L - 0.00035, 0.0035, 0.002]]
+    b = [[0.00235, 0.0015, 0.002], [0.00165, 0.0015, 0.002]]
+    vel = [[-0.1, 0.5, 0.0], [0.1, 0.5, 0.0]] * 2
+    sc = scene_from(dict(size=[L, L, L], periodic=["x", "y"], gravity=[0.0, 0.0, 0.0]),
+                    dict(diameter=5e-4, density=2500.0, positions=a + b, velocities=vel),
+                    CONTACT, dict(end=0.003))
+    assert sc.data["domain"]["walls"] == ["z-"]  # the default walls less the periodic faces
+    m = started_model(sc)
+    p0 = m.dem.read_sums()["momentum"]
+    crossed = False
+    for _ in range(sc.derived["end_steps"]):
+        m.step()
+        y = m.dem.arrays()["position"][0, 1] if _ % 50 == 0 else 1.0
+        crossed |= y < 0.001
+    st = m.dem.arrays()
+    x, v = st["position"], st["velocity"]
+    assert crossed, "pair A did not cross the y seam"
+    assert np.all((x[:, :2] >= 0.0) & (x[:, :2] < L))
+    # the collision happened (both reversed) and the two pairs agree
+    assert v[0, 0] > 0.05 and v[1, 0] < -0.05
+    np.testing.assert_allclose(v[:2], v[2:], rtol=0, atol=1e-9 * 0.5)
+    shift = np.array([L / 2, -L / 2 + L, 0.0])  # B - A, modulo L
+    dx = (x[2:] - x[:2] - shift + L / 2) % L - L / 2
+    np.testing.assert_allclose(dx[:, :2], 0.0, atol=1e-15)
+    # restitution of the normal relative velocity (0.2 m/s in, e_n 0.2 out)
+    assert abs((v[0, 0] - v[1, 0]) / 0.2 - CONTACT["e_n"]) < 0.01
+    p1 = m.dem.read_sums()["momentum"]
+    assert np.all(np.abs(p1 - p0) < 1e-15)
+
+
+def test_periodic_poiseuille():
+    rho, mu, g, H = 1000.0, 1.0, 1.0, 0.01
+    ny = 16
+    grid = Grid((4, ny, 4), (0.005, H, 0.005), periodic=("x",))
+    flow = FlowSolver(grid, rho, mu, gravity=(g, 0.0, 0.0), walls=("y-", "y+", "z-", "z+"),
+                      solver="mgpcg", tol=1e-10, free_slip=("z-", "z+"))
+    flow.set_uniform()
+    nu = mu / rho
+    dt = 0.5 * flow_dt(grid, 0.02, rho, mu)["dt"]
+    t_end = 12.0 * H * H / (np.pi ** 2 * nu)  # slowest mode decays by e^-12
+    t = 0.0
+    while t < t_end:
+        flow.step(dt, t)
+        t += dt
+    u = grid.u.to_numpy()  # (nx + 1, ny, nz)
+    y = (np.arange(ny) + 0.5) * H / ny
+    exact = g * y * (H - y) / (2.0 * nu)
+    err = np.abs(u[0, :, 0] - exact).max() / exact.max()
+    print(f"periodic Poiseuille, {ny} cells: max error {err:.3e} of the peak {exact.max():.4g} m/s")
+    assert err < 0.01
+    # uniform along the periodic axis, face n = face 0, uniform across the free-slip z
+    np.testing.assert_allclose(u, np.broadcast_to(u[:1, :, :1], u.shape), rtol=1e-9, atol=1e-12)
+    assert np.abs(grid.v.to_numpy()).max() < 1e-9 * exact.max()
+    assert np.abs(grid.w.to_numpy()).max() < 1e-9 * exact.max()
+
+
+def _periodic_poisson(n, method):
+    from dpib_taichi.physics.fluid.pressure import PressureSolver
+    h = 1.0 / n
+    s = PressureSolver((n, n, n), (h, h, h), bc={"z+": ("dirichlet", 0.0)}, method=method,
+                       periodic=("x", "y"))
+    k = 2.0 * np.pi
+    c = (np.arange(n) + 0.5) * h
+    f = np.arange(n + 1) * h
+    X, Y, Z = np.meshgrid(c, c, c, indexing="ij")
+    p = np.sin(k * X) * np.cos(k * Y) * np.cos(0.5 * np.pi * Z)
+    a = lambda x: 1.0 + 0.5 * np.sin(k * x)  # noqa: E731
+    b = -a(X) * (2 * k * k + 0.25 * np.pi ** 2) * p \
+        + 0.5 * k * np.cos(k * X) * k * np.cos(k * X) * np.cos(k * Y) * np.cos(0.5 * np.pi * Z)
+    s.a_x.from_numpy(np.broadcast_to(a(f)[:, None, None], (n + 1, n, n)).copy())
+    s.a_y.from_numpy(np.broadcast_to(a(c)[:, None, None], (n, n + 1, n)).copy())
+    s.a_z.from_numpy(np.broadcast_to(a(c)[:, None, None], (n, n, n + 1)).copy())
+    s.b.from_numpy(b)
+    s.p.fill(0.0)
+    iters, res = s.solve(tol=1e-10, max_iter=2000)
+    return s.p.to_numpy(), np.abs(s.p.to_numpy() - p).max(), iters
+
+
+def test_periodic_poisson_second_order():
+    errs, its = [], []
+    for n in (16, 32, 64):
+        pm, e, it = _periodic_poisson(n, "mgpcg")
+        errs.append(e)
+        its.append(it)
+        if n == 16:
+            pc, _, it_cg = _periodic_poisson(n, "cg")
+            assert np.abs(pc - pm).max() < 1e-8 * np.abs(pm).max()
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    print(f"periodic Poisson: errors {errs}, orders {orders}, mgpcg iterations {its} (cg at 16^3: {it_cg})")
+    assert np.all(np.abs(orders - 2.0) < 0.2)
+    assert max(its) <= 1.5 * min(its)
+
+
+def _fluid_scene(positions, velocities):
+    fluid = dict(density=1.2, viscosity=1.8e-5, cells=[4, 4, 4])
+    return scene_from(dict(size=[0.006, 0.006, 0.006], periodic=["x", "y"], gravity=[0.0, 0.0, 0.0]),
+                      dict(diameter=5e-4, density=2500.0, positions=positions, velocities=velocities),
+                      CONTACT, dict(end=1e-4), fluid=fluid)
+
+
+def test_exchange_wraps_at_the_seams():
+    rng = np.random.default_rng(4)
+    h = 0.0015
+    # beads near the x = 0 and y = 0 seams and one in the middle, none overlapping
+    pos = np.array([[0.0002, 0.003, 0.003], [0.0058, 0.0045, 0.002], [0.003, 0.0001, 0.004],
+                    [0.0059, 0.0059, 0.0015], [0.003, 0.003, 0.003]])
+    vel = rng.normal(0.0, 0.1, pos.shape)
+    m = started_model(_fluid_scene(pos.tolist(), vel.tolist()))
+    grid, flow, exch = m.gas
+    volume = 5 * np.pi / 6 * (5e-4) ** 3
+    solid = exch.solid.to_numpy()
+    assert abs(solid.sum() * grid.cell_volume / volume - 1.0) < 1e-12
+    # shifted by one cell along x: the field rolls by one cell
+    shifted = pos.copy()
+    shifted[:, 0] = (shifted[:, 0] + h) % 0.006
+    m2 = started_model(_fluid_scene(shifted.tolist(), vel.tolist()))
+    solid2 = m2.gas[2].solid.to_numpy()
+    np.testing.assert_allclose(solid2, np.roll(solid, 1, axis=0), rtol=0, atol=1e-12 * solid.max())
+    # drag against the gas source, with a gas velocity that varies across the seam
+    grid, flow, exch = m.gas
+    for c, f in enumerate((grid.u, grid.v, grid.w)):
+        a = rng.normal(0.0, 0.2, grid.face_shapes[c])
+        if c < 2:  # face n is face 0
+            idx = [slice(None)] * 3
+            idx[c] = -1
+            first = [slice(None)] * 3
+            first[c] = 0
+            a[tuple(idx)] = a[tuple(first)]
+        else:
+            a[:, :, 0] = 0.0  # the floor is a wall
+        f.from_numpy(a)
+    exch.couple()
+    tot = exch.momentum_totals()
+    scale = np.abs(tot["bead_drag"]).max()
+    assert scale > 0.0
+    np.testing.assert_allclose(tot["bead_drag"], -tot["gas_source"], rtol=0, atol=1e-12 * scale)
+    for be in (grid.beta_x, grid.bv_x):
+        arr = be.to_numpy()
+        np.testing.assert_array_equal(arr[-1], arr[0])
+
+
+BASE = {
+    "domain": {"size": [0.004, 0.004, 0.004], "periodic": ["x", "y"]},
+    "particles": {"diameter": 5e-4, "density": 2500.0, "count": 20},
+    "contact": {"k_n": 100.0, "e_n": 0.97, "e_t": 0.33, "friction": 0.1},
+    "time": {"end": 0.001},
+}
+
+
+@pytest.mark.parametrize("edit, expect", [
+    ({"domain": {"walls": ["x-", "x+", "z-"]}}, "domain.walls"),
+    ({"intruder": {"diameter": 0.001, "density": 7800.0, "position": [0.002, 0.002, 0.003]}}, "domain.periodic"),
+    ({"fluid": {"density": 1.2, "viscosity": 1.8e-5, "cells": [1, 2, 2]}}, "fluid.cells"),
+    ({"domain": {"size": [0.0015, 0.004, 0.004]}}, "a periodic axis must be at least 3 neighbour cells"),
+    ({"particles": {"lattice": "fcc"}}, "particles.lattice"),
+])
+def test_periodic_scene_refusals(edit, expect):
+    data = {k: dict(v) for k, v in BASE.items()}
+    for sec, vals in edit.items():
+        data.setdefault(sec, {}).update(vals)
+    with pytest.raises(SceneError) as exc:
+        load_scene(text=toml_text.dumps(data), name="bad")
+    print(exc.value)
+    assert expect in str(exc.value)
+
+
+def test_beads_cut_by_a_wall_are_refused():
+    # a bead of a periodic bed sits across the seam at x = 0; in a walled box it is cut by x-
+    data = {"domain": {"size": [0.004, 0.004, 0.004]},
+            "particles": {"diameter": 5e-4, "density": 2500.0,
+                          "positions": [[0.00002, 0.002, 0.002], [0.002, 0.002, 0.002]]},
+            "contact": {"k_n": 100.0, "e_n": 0.97, "e_t": 0.33, "friction": 0.1},
+            "time": {"end": 0.001}}
+    with pytest.raises(SceneError) as exc:
+        load_scene(text=toml_text.dumps(data), name="cut")
+    print(exc.value)
+    assert "overlap the wall x-" in str(exc.value) and "bead 0" in str(exc.value)
+    data["domain"]["periodic"] = ["x"]  # the same beads in a box periodic in x: accepted
+    assert load_scene(text=toml_text.dumps(data), name="cut").beads.n == 2
