@@ -66,10 +66,11 @@ def frame_number(step: int, every_steps: int) -> int:
     return -(-int(step) // int(every_steps))
 
 
-def voidage_at(position, eps, box) -> np.ndarray:
+def voidage_at(position, eps, box, periodic=()) -> np.ndarray:
     """eps interpolated to points from cell-centre values (nx, ny, nz) by the cloud-in-cell
     weights of the bead exchange (coupling/exchange.py: nodes at cell centres, a weight that
-    falls outside the grid folded back onto the boundary node)."""
+    falls outside the grid folded back onto the boundary node, or wrapped around along the
+    periodic axes, "x" and/or "y")."""
     eps = np.asarray(eps, dtype=np.float64)
     p = np.asarray(position, dtype=np.float64)
     out = np.zeros(len(p))
@@ -79,7 +80,10 @@ def voidage_at(position, eps, box) -> np.ndarray:
         s = p[:, a] / (box[a] / n) - 0.5
         i0 = np.floor(s).astype(int)
         f = s - i0
-        idx.append((np.clip(i0, 0, n - 1), np.clip(i0 + 1, 0, n - 1)))
+        if "xyz"[a] in periodic:
+            idx.append((i0 % n, (i0 + 1) % n))
+        else:
+            idx.append((np.clip(i0, 0, n - 1), np.clip(i0 + 1, 0, n - 1)))
         wts.append((1.0 - f, f))
     for bx in (0, 1):
         for by in (0, 1):

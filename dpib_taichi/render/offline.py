@@ -54,7 +54,8 @@ def run_settings(path) -> dict:
     except (KeyError, TypeError, ValueError):
         raise OfflineError(f"{path}: the stored scene has no [domain] size") from None
     r = data.get("render", {})
-    return dict(box=box, name=str(name or data.get("name") or path.parent.name or "run"),
+    periodic = tuple(data["domain"].get("periodic", ()))
+    return dict(box=box, periodic=periodic, name=str(name or data.get("name") or path.parent.name or "run"),
                 snapshots=snaps, camera=r.get("camera", "oblique"),
                 colour=r.get("colour_by", "velocity_z"), width=int(r.get("width", 640)),
                 height=int(r.get("height", 480)), cutaway=bool(r.get("cutaway", True)))
@@ -128,7 +129,7 @@ def render_run(path, out=None, every: int = 1, camera: str | None = None,
                 if colour == "voidage":
                     if "fluid" not in g:
                         raise OfflineError(f"{path}: --colour voidage needs snapshots with a gas (fluid/voidage)")
-                    eps = voidage_at(x, np.asarray(g["fluid"]["voidage"]), st["box"])
+                    eps = voidage_at(x, np.asarray(g["fluid"]["voidage"]), st["box"], st["periodic"])
                 val = colour_values(colour, x, v, r, eps)
                 vmin, vmax = colour_range(colour, val)
                 spheres, cut_k = (), cut
