@@ -584,6 +584,11 @@ def describe(scene: Scene) -> str:
             f"u_max = {dd['flow_u_max']:.4g} m/s, viscous limit {dd['flow_dt_visc']:.4g} s)",
             f"pressure solve   {fl['solver']}, relative residual {fl['tolerance']:g}, at most {fl['max_iterations']} iterations",
         ]
+        slow = [f"{a}: {fl['cells']['xyz'.index(a)]}" for a in scene.data["domain"]["periodic"]
+                if fl["cells"]["xyz".index(a)] % 4 and fl["cells"]["xyz".index(a)] > 2]
+        if slow and fl["solver"] == "mgpcg":
+            lines.append(f"                 note: the multigrid does not coarsen a periodic axis whose cell count is not "
+                         f"a multiple of 4 ({', '.join(slow)}): more iterations; 4 * 2^k cells solve fastest")
         if scene.has("intruder"):
             i = scene.data["intruder"]
             lines.append(f"immersed bound.  D/h = {dd['intruder_d_over_h']:.3g}, {dd['n_markers']} markers, "
