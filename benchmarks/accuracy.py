@@ -358,10 +358,11 @@ def ergun(ctx: Context):
 
 
 # ------------------------------------------------------------------ (d) IB drag, fixed sphere
-def _f32_tolerance(tol: float) -> float:
-    """A pressure tolerance the f32 solve reaches: at least scene.load's F32_MIN_TOLERANCE."""
-    from dpib_taichi.scene.load import F32_MIN_TOLERANCE
-    return max(tol, F32_MIN_TOLERANCE)
+def _f32_tolerance(tol: float, cells=None) -> float:
+    """A pressure tolerance the f32 solve reaches: at least scene.load's F32_MIN_TOLERANCE, and
+    with cells given its grid-size floor (scene.load.f32_min_tolerance)."""
+    from dpib_taichi.scene.load import F32_MIN_TOLERANCE, f32_min_tolerance
+    return max(tol, F32_MIN_TOLERANCE if cells is None else f32_min_tolerance(cells))
 
 
 IB_RE = 50.0
@@ -446,7 +447,8 @@ TEN_CATE_DH = {5: (), 8: None}  # D/h -> scene overrides (None: tests/ten_cate_c
                 "promised; passed_peak says whether the speed had fallen again by the end time. "
                 "wall_s: the whole run (model build from the cache included); compile_s: a 0.05 s "
                 "warm-up run per grid. Full mode only. f32: time.precision = \"f32\" and fluid.tolerance = "
-                "1e-5 (the scenes' 1e-6 is below the f32 floor).", f32_quick=False, full_only=True)
+                "the grid's f32 floor, scene.load.f32_min_tolerance (5.8e-5 at D/h 5, 1.5e-4 at D/h 8; the "
+                "scenes' 1e-6 is below it: with 1e-5 the closed tank's first solve stalled at 3.2e-5).", f32_quick=False, full_only=True)
 def ten_cate(ctx: Context):
     import ten_cate_case as tc
 
@@ -455,8 +457,8 @@ def ten_cate(ctx: Context):
     out = []
     grids = {dh: (tc.FINE if ov is None else ov) for dh, ov in TEN_CATE_DH.items()}
     if ctx.precision == "f32":  # the scene as run (Taichi is f32 here); its 1e-6 is below the f32 floor
-        tol32 = _f32_tolerance(1e-6)
-        grids = {dh: tuple(ov) + ('time.precision="f32"', f"fluid.tolerance={tol32:g}")
+        cells = {5: (34, 34, 54), 8: (54, 54, 86)}  # the scenes' grid and tc.FINE
+        grids = {dh: tuple(ov) + ('time.precision="f32"', f"fluid.tolerance={_f32_tolerance(1e-6, cells[dh]):.3g}")
                  for dh, ov in grids.items()}
     for dh, ov in grids.items():  # compile each grid once (model.build(reuse=True) keeps it)
         t0 = time.perf_counter()
@@ -939,6 +941,9 @@ def main(argv=None):
         child = f32_names(args.quick, args.cases)
         if not args.no_f32 and args.precision == "f64" and child:
             # full mode: ib_drag and ten_cate alone take 15-20 min per precision on 2 cores
+            os.makedirs(out_dir, exist_ok=True)
+            with open(raw + ".f64", "w") as fh:  # kept if the child fails
+                json.dump(dict(results=results, argv=argv, arch=backend.arch_name(), commit=_commit()), fh)
             results.append(run_subprocess("f32", args.quick, child, args.threads, args.arch,
                                           timeout=1800 if args.quick else 4 * 3600,
                                           log=lambda *a: print(*a, flush=True)))

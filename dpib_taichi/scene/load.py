@@ -22,6 +22,15 @@ from . import toml_text
 
 MIN_STEPS_PER_COLLISION = 8
 F32_MIN_TOLERANCE = 1e-5  # the f32 pressure residual stalls near 1e-6..1e-5 (benchmarks/accuracy.py)
+F32_FLOOR_PER_N2 = 2e-8  # ... and grows like n^2 (the operator's condition number): 1.3e-6 at 8^3, 8e-5 at 64^3
+
+
+def f32_min_tolerance(cells) -> float:
+    """The smallest relative pressure residual an f32 solve reliably reaches on a grid of `cells`:
+    max(F32_MIN_TOLERANCE, F32_FLOOR_PER_N2 n_max^2), from the measured MGPCG floor (rounding of
+    L p at relative eps_f32 times the condition number ~ n^2; benchmarks/RESULTS.md, accuracy
+    report: 1.3e-6 at 8^3, 8e-5 at 64^3; a closed 34 x 34 x 54 tank stalled at 3.2e-5)."""
+    return max(F32_MIN_TOLERANCE, F32_FLOOR_PER_N2 * max(int(c) for c in cells) ** 2)
 IB_MIN_D_OVER_H = 3.0  # below this the 3-cell kernels of opposite markers overlap across the sphere
 
 
@@ -462,12 +471,13 @@ def _fluid_numerics(d: dict, box, d_mean: float, d_max: float, dt: float, end: f
     f = d["fluid"]
     problems = []
     f32 = d["time"]["precision"] == "f32"
+    tol32 = f32_min_tolerance(f["cells"])
     if f["tolerance"] is None:
-        f["tolerance"] = F32_MIN_TOLERANCE if f32 else 1e-8
-    elif f32 and f["tolerance"] < F32_MIN_TOLERANCE:
+        f["tolerance"] = tol32 if f32 else 1e-8
+    elif f32 and f["tolerance"] < tol32:
         problems.append(f"fluid.tolerance = {f['tolerance']:g}: below what the pressure solve reaches in f32 "
-                        f"(time.precision = \"f32\"; the residual stalls near 1e-6 to 1e-5); use at least "
-                        f"{F32_MIN_TOLERANCE:g}, or f64")
+                        f"(time.precision = \"f32\"; the residual stalls near max(1e-5, 2e-8 n^2) for "
+                        f"{max(f['cells'])} cells along the longest axis); use at least {tol32:.2g}, or f64")
     cells = f["cells"]
     h = [box[i] / cells[i] for i in range(3)]
     if min(h) < 3.0 * d_mean * (1.0 - 1e-12):  # 1e-12: the rounding of L/n, not a physical slack

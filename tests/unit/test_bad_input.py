@@ -107,6 +107,11 @@ CASES = [
     ("f32_pressure_tolerance", edited(("fluid", {"density": 1.2, "viscosity": 1.8e-5, "cells": [1, 1, 1], "tolerance": 1e-8}),
                                       ("time.precision", "f32")),
      [], ["fluid.tolerance = 1e-08: below what the pressure solve reaches in f32"]),
+    # 64 cells along z: the f32 floor grows as 2e-8 n^2 (scene.load.f32_min_tolerance)
+    ("f32_pressure_tolerance_grid", edited(("domain.size", [0.004, 0.004, 0.1]),
+                                           ("fluid", {"density": 1.2, "viscosity": 1.8e-5, "cells": [1, 1, 64],
+                                                      "tolerance": 1e-5}), ("time.precision", "f32")),
+     [], ["fluid.tolerance = 1e-05: below what the pressure solve reaches in f32", "use at least 8.2e-05"]),
     ("intruder_no_position", edited(("intruder", {"diameter": 1e-3, "density": 2500.0})),
      [], ["intruder: give exactly one of position, above_bed (found none)"]),
     ("intruder_outside_box", edited(("intruder", {"diameter": 1e-3, "density": 2500.0, "position": [0.002, 0.002, 0.0039]})),
