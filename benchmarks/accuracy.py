@@ -458,7 +458,7 @@ def ten_cate(ctx: Context):
     grids = {dh: (tc.FINE if ov is None else ov) for dh, ov in TEN_CATE_DH.items()}
     if ctx.precision == "f32":  # the scene as run (Taichi is f32 here); its 1e-6 is below the f32 floor
         cells = {5: (34, 34, 54), 8: (54, 54, 86)}  # the scenes' grid and tc.FINE
-        grids = {dh: tuple(ov) + ('time.precision="f32"', f"fluid.tolerance={_f32_tolerance(1e-6, cells[dh]):.3g}")
+        grids = {dh: tuple(ov) + ('time.precision="f32"', f"fluid.tolerance={_f32_tolerance(1e-6, cells[dh])!r}")
                  for dh, ov in grids.items()}
     for dh, ov in grids.items():  # compile each grid once (model.build(reuse=True) keeps it)
         t0 = time.perf_counter()
