@@ -886,6 +886,19 @@ Findings (from the full run; numbers in the table above and in the per-case file
   cannot go below about n^2 x 2e-8 (1.3e-6 at 8^3, 8e-5 at 64^3), so f32 solves use tol 1e-4
   (1e-10 in f64) and 128^3 is not attempted in f32; the f32 errors still match f64 to
   ~2% at 64^3 because the discretisation error (5e-4) dominates.
+- Sphere drag (`ib_drag`, Re 50, r_d 0.5, 8 D box, against Schiller-Naumann): +12.9%, +8.9%,
+  +3.0%, +2.5% at D/h 4, 5, 8, 10; |error| falls monotonically (fitted slope 1.9, no order
+  promised: the retraction is calibrated, and part of what is left is the box: with the
+  measured confinement factor D/h 10 comes to +0.63%, "Immersed boundary" section). f32 equals
+  f64 to 1e-5 relative (the discretisation dominates).
+- ten Cate (`ten_cate`, peak settling speed against PIV): E2 +4.27% / +4.35% at D/h 5.09 / 8.09,
+  E4 -1.04% / +2.46%; within issue 4's 10% at D/h 5 and 5% at D/h 8. E2's peak is converged in
+  D/h to 0.1%, so its +4.3% is no spatial error (the explicit coupling's time error, about 1.5%
+  for E2 at the scene's flow step, and the experiment's own uncertainty); E4's moves 3.5%
+  between the grids. The fitted "orders" (-0.04, -1.83) only say |error| does not fall: none is
+  promised for a comparison with an experiment. f32 equals f64 to 1e-5 relative, with the
+  pressure tolerance at the grid's f32 floor (5.8e-5, 1.5e-4: scene.load.f32_min_tolerance; at
+  1e-5 the closed tank's first f32 solve stalled at 3.2e-5).
 - Ergun: no convergence order exists or is promised (closure comparison); every error in the
   12 mm box is within the issue's 5%. The layer-mean error grows as the cells get finer (-0.8%
   at 3 mm to -4.3% at 1.5 mm): the lattice fill leaves a gap at the side walls, so the wall
