@@ -217,16 +217,23 @@ def _periodic_face(bc, c: ti.template(), I, n):
 
 
 @ti.func
+def _seam_cells(c: ti.template(), I, n):
+    """The two cells across the periodic seam (face 0 = face n) normal to c: (cell n - 1, cell 0)."""
+    lo = I
+    hi = I
+    lo[c] = n - 1
+    hi[c] = 0
+    return lo, hi
+
+
+@ti.func
 def _face_eps(eps: ti.template(), c: ti.template(), I, bc):
     """eps on face I of the faces normal to c: mean of the two cells, the one cell on the box
     (on a periodic axis the two cells across the seam)."""
     n = eps.shape[c]
     r = 0.0
     if bc[2 * c] == PERIODIC and (I[c] == 0 or I[c] == n):
-        lo = I
-        hi = I
-        lo[c] = n - 1
-        hi[c] = 0
+        lo, hi = _seam_cells(c, I, n)
         r = 0.5 * (eps[hi] + eps[lo])
     elif I[c] == 0:
         r = eps[I]
@@ -293,10 +300,7 @@ def _grad_p(p: ti.template(), c: ti.template(), I, h, bc):
     n = p.shape[c]
     r = 0.0
     if bc[2 * c] == PERIODIC and (I[c] == 0 or I[c] == n):
-        lo = I
-        hi = I
-        lo[c] = n - 1
-        hi[c] = 0
+        lo, hi = _seam_cells(c, I, n)
         r = (p[hi] - p[lo]) / h
     elif I[c] == 0:
         r = p[I] / (0.5 * h)
