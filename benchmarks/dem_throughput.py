@@ -33,7 +33,7 @@ offline cache is a fresh empty directory, so that is a full compile; peak
 memory = getrusage max RSS (host) and, on CUDA, the bytes of the DEM's
 Taichi fields plus nvidia-smi's figure for this process when available.
 A split: --split-steps more steps with a sync after each kernel
-(kick_drift, bin, forces, kick), ms per step for each.
+(kick_drift, list rebuilds, forces with the second half kick), ms per step for each.
 
 LAMMPS (when `lmp` is on PATH and not --no-lammps): the same bed written as
 a data file, benchmarks/lammps/in.bed (pair gran/hooke/history, wall/gran
@@ -367,8 +367,8 @@ def run_ours(a, st):
     # split: a sync after each kernel, in DEM.step's order. With a Verlet list (DEM.rebuild_lists)
     # the binning and list build run only when kick_drift flags a rebuild; without, bin runs every step.
     has_lists = hasattr(d, "rebuild_lists")
-    split = dict(kick_drift=0.0, rebuild_lists=0.0, forces=0.0, kick=0.0, reorder=0.0) if has_lists \
-        else dict(kick_drift=0.0, bin=0.0, forces=0.0, kick=0.0, reorder=0.0)
+    split = dict(kick_drift=0.0, rebuild_lists=0.0, forces=0.0, reorder=0.0) if has_lists \
+        else dict(kick_drift=0.0, bin=0.0, forces=0.0, reorder=0.0)
     rebuilds = 0
     ks = max(1, a.split_steps)
     for s in range(ks):
@@ -392,7 +392,7 @@ def run_ours(a, st):
             d.bin()
             sync()
             split["bin"] += time.perf_counter() - t1
-        for name, call in (("forces", lambda: d.forces(m.dt)), ("kick", lambda: d.kick(m.dt))):
+        for name, call in (("forces", lambda: d.forces(m.dt, 1)),):  # forces() takes the second half kick
             t1 = time.perf_counter()
             call()
             sync()

@@ -136,6 +136,10 @@ class Simulation:
 
         if flags[F_NAN] != BIG:
             what = f"NaN or inf in the bead state: {where(flags[F_NAN])}"
+        elif flags[F_NEIGHBOURS] == -1:
+            what = (f"neighbour-list overflow: more than {dem.pair_capacity} listed pairs "
+                    f"({dem.pair_capacity // dem.capacity} per bead of capacity; a strongly compressed or very "
+                    f"polydisperse bed)")
         elif flags[F_NEIGHBOURS] != BIG:
             what = (f"neighbour-list overflow: {where(flags[F_NEIGHBOURS])} has more than "
                     f"{dem.max_neighbours} beads within reach (a strongly compressed or very polydisperse bed)")

@@ -13,16 +13,22 @@ The tangential displacement d_t advances with v_t^{n+1/2} dt.
 
 Neighbours: a counting sort of beads into cells no smaller than the largest
 diameter (integer atomics only), then each cell's list is ordered by particle
-id. Forces are gathered: each bead sums its own contacts in a fixed order
-(27 cells in z, y, x order, then ids), so a run gives the same numbers for any
-thread count and any memory order (DESIGN determinism policy). Float atomics
+id; from the cells, half Verlet lists: a pair (i, j) is listed once, by the bead
+of lower pid (its owner), and a reverse list tells each bead which owners list it.
+Forces in two passes (forces()): the owner evaluates the law once per pair and
+stores its outputs; then every bead gathers its pairs in partner-pid order
+(owners of lower pid first, then its own), negating the owner's normal and
+tangential force, which is exactly the partner's view. So each bead's sum has a
+fixed order and the bits a full list would give, for any thread count and any
+memory order (DESIGN determinism policy), without float atomics. Float atomics
 are used only for diagnostics (maximum overlap, energy sums).
 
-Contact history: per bead, `slots` entries (partner id, d_t), stored by the
+Contact history: per owner, `slots` entries (partner id, d_t), stored by the
 bead's persistent id ``pid`` (not its memory index), so re-binning and the
-periodic reordering by cell never move or invalidate it. Each bead keeps its
-own copy of each pair's d_t (the partner holds the negative). A contact that
-finds no free slot sets the overflow flag and stops the run.
+periodic reordering by cell never move or invalidate it; the partner holds no
+copy (its d_t is the negative). A contact that finds no free slot sets the
+overflow flag and stops the run. (A checkpoint written when each bead kept its
+own copy resumes unchanged: the owner's copy is the one read, the others lapse.)
 
 Periodic side boundaries (only when the DEM is built with ``periodic=True``; nothing of
 this is compiled otherwise): the axes named at configure() (x and/or y) have no faces;
@@ -45,7 +51,7 @@ intruder-wall contacts (the wall law with m_eff = m_I).
 import numpy as np
 import taichi as ti
 
-from .constants import NEIGHBOURS, SKIN, VSKIN, cell_reach
+from .constants import NEIGHBOURS, PAIRS_PER_BEAD, SKIN, VSKIN, cell_reach
 from .laws import damping_coefficients, spring_dashpot
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
@@ -107,9 +113,25 @@ class DEM:
         self.hist_pid = ti.field(ti.i32, (N, S))
         self.hist_dt = v3((N, S))
         self.wall_dt = v3((N, 6))
+        self.wall_mask = ti.field(ti.i32, N)  # bit wl: wall_dt[pid, wl] may be nonzero
         # neighbour lists (memory indices, ordered by partner pid), rebuilt on a displacement trigger
+        # half lists: bead i lists the partners of higher pid (it owns those pairs). The
+        # partners' side is flat (CSR): bead j's owners are rev[rev_start[j] : + rev_n[j]]
+        # (entries o * NB + k, in owner-pid order), and the owner's entry k leaves the
+        # partner's share of the pair in inbox[rpos[i, k]], stamped with the step's stamp
+        P = N * PAIRS_PER_BEAD
+        self.pair_capacity = P
         self.nbr_n = ti.field(ti.i32, N)
         self.nbr = ti.field(ti.i32, (N, NB))
+        self.rpos = ti.field(ti.i32, (N, NB))
+        self.rev_n = ti.field(ti.i32, N)
+        self.rev_fill = ti.field(ti.i32, N)
+        self.rev_start = ti.field(ti.i32, N + 1)
+        self.rev_block = ti.field(ti.i32, (N + SCAN_BLOCK - 1) // SCAN_BLOCK + 1)
+        self.rev = ti.field(ti.i32, P)
+        self.inbox = ti.Vector.field(6, float, P)  # (force, torque) on the partner
+        self.inbox_stamp = ti.field(ti.i32, P)
+        self.stamp = ti.field(ti.i32, ())
         self.x_ref = v3(N)
         self.rebuild = ti.field(ti.i32, ())
         self.vskin = ti.field(float, ())
@@ -231,6 +253,7 @@ class DEM:
         self.hist_pid.fill(-1)
         self.hist_dt.fill(0)
         self.wall_dt.fill(0)
+        self.wall_mask.fill(0)
         if self.has_ext:
             self.f_ext.fill(0)
         self.n_escaped[None] = 0
@@ -311,15 +334,28 @@ class DEM:
                 self.cell_list[m + 1] = item
 
     @ti.kernel
-    def forces(self, dt: float):
-        """Contact, wall, gravity (and external) forces and torques.
+    def forces(self, dt: float, kick: ti.i32):
+        """Contact, wall, gravity (and external) forces and torques, in two passes.
 
-        Reads x, v, w, vp, wp, radius, mass, pid, nbr, history; writes f, t,
-        hist_n/hist_pid/hist_dt, wall_dt, max_overlap, flags.
+        Pass 1, over all beads: F_i = m_i g + own pairs (partners of higher pid, in pid
+        order; the law evaluated once per pair) + walls (+ intruder, + external); the
+        partner's share of each own pair in contact, (-F, (R_j n) x (-F_t)), goes to the
+        partner's inbox with this call's stamp. Pass 2: each bead adds the inbox entries
+        that carry the stamp, in owner-pid order, and with kick = 1 takes the second
+        half kick, v += (dt/2) F/m, w += (dt/2) T/I (what kick() does; fixed beds excepted).
+        Each bead's sum has a fixed order, so the bits do not depend on the thread count
+        or the memory order, and F_j = -F_i exactly (momentum to round-off).
+
+        Reads x, v, w, vp, wp, radius, mass, pid, nbr, rpos, rev_start, rev_n, history;
+        writes stamp, inbox, inbox_stamp, f, t (and v, w with kick), hist_n/hist_pid/hist_dt,
+        wall_dt, wall_mask, max_overlap, flags.
         """
+        self.stamp[None] = (self.stamp[None] + 1) % BIG
+        stamp = self.stamp[None]
         grav = self.gravity[None]
         box = self.box[None]
         S = ti.static(self.slots)
+        P = ti.static(self.pair_capacity)
         k_n, k_t, c_n, c_t, mu = (self.law[0, 0], self.law[0, 1], self.law[0, 2],
                                   self.law[0, 3], self.law[0, 4])
         wk_n, wk_t, wc_n, wc_t, wmu = (self.law[1, 0], self.law[1, 1], self.law[1, 2],
@@ -327,12 +363,11 @@ class DEM:
         limit = self.overlap_limit[None]
         skin = self.skin[None]
         eta_n0, eta_t0 = damping_coefficients(c_n, c_t, k_n, k_t, 1.0)  # per sqrt(kg)
-        for i in range(self.n[None]):
+        for i in range(self.n[None]):  # pass 1
             xi, vi, wi = self.x[i], self.v[i], self.w[i]
             vpi, wpi = self.vp[i], self.wp[i]
             ri, mi, p = self.radius[i], self.mass[i], self.pid[i]
             inv_mi = self.inv_mass[i]
-            weta_n, weta_t = damping_coefficients(wc_n, wc_t, wk_n, wk_t, inv_mi)
             fi = mi * grav
             ti_ = ti.Vector([0.0, 0.0, 0.0])
             n_old = self.hist_n[p]
@@ -341,58 +376,64 @@ class DEM:
             worst = 0.0
             for k in range(self.nbr_n[i]):
                 j = self.nbr[i, k]
-                if True:
-                    d = self.nearest_image(xi - self.x[j])
-                    rj = self.radius[j]
-                    rsum = ri + rj
-                    dist2 = d.dot(d)
-                    reach = rsum + skin
-                    near = dist2 < reach * reach and dist2 > 0.0
-                    if near and dist2 >= rsum * rsum:
-                        # apart now: in contact for part of the window only if the gap
-                        # closes (or opened) within half a step (laws.contact_window).
-                        # gap >= (dist2 - rsum^2)/(2 reach), so |v_rel| dt/2 below that
-                        # rejects without a square root
-                        dvp = vpi - self.vp[j]
-                        bound = (dist2 - rsum * rsum) / (reach * dt + 1e-300)
-                        if dvp.dot(dvp) < bound * bound:
-                            near = False
-                        else:
-                            gap = ti.sqrt(dist2) - rsum
-                            rate = dvp.dot(d) / (gap + rsum)
-                            near = ti.abs(rate) * 0.5 * dt > gap
-                    if near:
-                        inv_dist = ti.rsqrt(dist2)
-                        nrm = d * inv_dist
-                        delta = rsum - dist2 * inv_dist
-                        q = self.pid[j]
-                        s = -1
-                        for u in range(n_old):
-                            if self.hist_pid[p, u] == q:
-                                s = u
-                        d_old = ti.Vector([0.0, 0.0, 0.0])
+                d = self.nearest_image(xi - self.x[j])
+                rj = self.radius[j]
+                rsum = ri + rj
+                dist2 = d.dot(d)
+                reach = rsum + skin
+                near = dist2 < reach * reach and dist2 > 0.0
+                if near and dist2 >= rsum * rsum:
+                    # apart now: in contact for part of the window only if the gap
+                    # closes (or opened) within half a step (laws.contact_window).
+                    # gap >= (dist2 - rsum^2)/(2 reach), so |v_rel| dt/2 below that
+                    # rejects without a square root
+                    dvp = vpi - self.vp[j]
+                    bound = (dist2 - rsum * rsum) / (reach * dt + 1e-300)
+                    if dvp.dot(dvp) < bound * bound:
+                        near = False
+                    else:
+                        gap = ti.sqrt(dist2) - rsum
+                        rate = dvp.dot(d) / (gap + rsum)
+                        near = ti.abs(rate) * 0.5 * dt > gap
+                if near:
+                    inv_dist = ti.rsqrt(dist2)
+                    nrm = d * inv_dist
+                    delta = rsum - dist2 * inv_dist
+                    q = self.pid[j]
+                    s = -1
+                    for u in range(n_old):
+                        if self.hist_pid[p, u] == q:
+                            s = u
+                    d_old = ti.Vector([0.0, 0.0, 0.0])
+                    if s >= 0:
+                        d_old = self.hist_dt[p, s]
+                    s_m = ti.rsqrt(inv_mi + self.inv_mass[j])  # sqrt(m_eff)
+                    eta_n, eta_t = eta_n0 * s_m, eta_t0 * s_m
+                    v_half = vi - self.v[j] + nrm.cross(ri * wi + rj * self.w[j])
+                    v_rel = vpi - self.vp[j] + nrm.cross(ri * wpi + rj * self.wp[j])
+                    f_n, f_t, d_new, phi = spring_dashpot(
+                        delta, nrm, v_half, v_rel, d_old, k_n, k_t, eta_n, eta_t, mu, dt)
+                    if phi > 0.0:
+                        if s < 0:
+                            if n_cur < S:
+                                s = n_cur
+                                n_cur += 1
+                                self.hist_pid[p, s] = q
+                            else:
+                                ti.atomic_min(self.flags[F_OVERFLOW], p)
                         if s >= 0:
-                            d_old = self.hist_dt[p, s]
-                        s_m = ti.rsqrt(inv_mi + self.inv_mass[j])  # sqrt(m_eff)
-                        eta_n, eta_t = eta_n0 * s_m, eta_t0 * s_m
-                        v_half = vi - self.v[j] + nrm.cross(ri * wi + rj * self.w[j])
-                        v_rel = vpi - self.vp[j] + nrm.cross(ri * wpi + rj * self.wp[j])
-                        f_n, f_t, d_new, phi = spring_dashpot(
-                            delta, nrm, v_half, v_rel, d_old, k_n, k_t, eta_n, eta_t, mu, dt)
-                        if phi > 0.0:
-                            if s < 0:
-                                if n_cur < S:
-                                    s = n_cur
-                                    n_cur += 1
-                                    self.hist_pid[p, s] = q
-                                else:
-                                    ti.atomic_min(self.flags[F_OVERFLOW], p)
-                            if s >= 0:
-                                self.hist_dt[p, s] = d_new
-                                mask |= 1 << s
-                            fi += f_n * nrm + f_t
-                            ti_ += (-ri * nrm).cross(f_t)
-                            worst = ti.max(worst, delta / (2.0 * ti.min(ri, rj)))
+                            self.hist_dt[p, s] = d_new
+                            mask |= 1 << s
+                        F = f_n * nrm + f_t
+                        fi += F
+                        ti_ += (-ri * nrm).cross(f_t)
+                        t_j = (rj * nrm).cross(-f_t)
+                        r = self.rpos[i, k]
+                        if r >= 0:
+                            self.inbox[r] = ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]])
+                            self.inbox_stamp[r] = stamp
+                        # a pair's overlap counts for both beads; the owner's pid is the smaller
+                        worst = ti.max(worst, delta / (2.0 * ti.min(ri, rj)))
             # drop the slots of contacts that ended, keep the order of the rest
             kept = 0
             for u in range(n_cur):
@@ -403,27 +444,37 @@ class DEM:
                     kept += 1
             self.hist_n[p] = kept
             # box walls: plane at 0 (normal +e) or at L (normal -e); most beads are far from all
+            # (a bead far from all walls only clears the wall history it may still hold)
             near_wall = ti.min(xi.min(), (box - xi).min()) < ri + skin
-            for wl in range(6):
-                if near_wall and self.wall_on[wl]:
-                    axis = wl // 2
-                    e = ti.Vector([ti.cast(axis == 0, float), ti.cast(axis == 1, float), ti.cast(axis == 2, float)])
-                    side = ti.cast(wl % 2, float)
-                    nrm = (1.0 - 2.0 * side) * e
-                    dist = (1.0 - side) * xi.dot(e) + side * (box - xi).dot(e)
-                    delta = ri - dist
+            if near_wall:
+                weta_n, weta_t = damping_coefficients(wc_n, wc_t, wk_n, wk_t, inv_mi)
+                wmask = 0
+                for wl in range(6):
                     d_new = ti.Vector([0.0, 0.0, 0.0])
-                    if delta > -skin:
-                        v_half = vi + nrm.cross(ri * wi)
-                        v_rel = vpi + nrm.cross(ri * wpi)
-                        f_n, f_t, d_w, phi = spring_dashpot(
-                            delta, nrm, v_half, v_rel, self.wall_dt[p, wl], wk_n, wk_t, weta_n, weta_t, wmu, dt)
-                        if phi > 0.0:
-                            d_new = d_w
-                            fi += f_n * nrm + f_t
-                            ti_ += (-ri * nrm).cross(f_t)
-                            worst = ti.max(worst, delta / (2.0 * ri))
+                    if self.wall_on[wl]:
+                        axis = wl // 2
+                        e = ti.Vector([ti.cast(axis == 0, float), ti.cast(axis == 1, float), ti.cast(axis == 2, float)])
+                        side = ti.cast(wl % 2, float)
+                        nrm = (1.0 - 2.0 * side) * e
+                        dist = (1.0 - side) * xi.dot(e) + side * (box - xi).dot(e)
+                        delta = ri - dist
+                        if delta > -skin:
+                            v_half = vi + nrm.cross(ri * wi)
+                            v_rel = vpi + nrm.cross(ri * wpi)
+                            f_n, f_t, d_w, phi = spring_dashpot(
+                                delta, nrm, v_half, v_rel, self.wall_dt[p, wl], wk_n, wk_t, weta_n, weta_t, wmu, dt)
+                            if phi > 0.0:
+                                d_new = d_w
+                                wmask |= 1 << wl
+                                fi += f_n * nrm + f_t
+                                ti_ += (-ri * nrm).cross(f_t)
+                                worst = ti.max(worst, delta / (2.0 * ri))
                     self.wall_dt[p, wl] = d_new
+                self.wall_mask[p] = wmask
+            elif self.wall_mask[p] != 0:
+                for wl in range(6):
+                    self.wall_dt[p, wl] = ti.Vector([0.0, 0.0, 0.0])
+                self.wall_mask[p] = 0
             if ti.static(self.has_body):
                 f_b, t_b, w_b = self._bead_intruder(i, p, xi, vi, wi, vpi, wpi, ri, inv_mi, skin, dt)
                 fi += f_b
@@ -437,6 +488,21 @@ class DEM:
                 ti.atomic_max(self.max_overlap[None], worst)
             if worst > limit:
                 ti.atomic_min(self.flags[F_OVERLAP], p)
+        moving = kick != 0 and self.fixed[None] == 0
+        for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order
+            fi = self.f[i]
+            ti_ = self.t[i]
+            a0 = self.rev_start[i]
+            for a in range(a0, ti.min(a0 + self.rev_n[i], P)):
+                if self.inbox_stamp[a] == stamp:
+                    c = self.inbox[a]
+                    fi += ti.Vector([c[0], c[1], c[2]])
+                    ti_ += ti.Vector([c[3], c[4], c[5]])
+            self.f[i] = fi
+            self.t[i] = ti_
+            if moving:
+                self.v[i] += 0.5 * dt * fi * self.inv_mass[i]
+                self.w[i] += 0.5 * dt * ti_ * self.inv_inertia[i]
 
     @ti.func
     def _bead_intruder(self, i, p, xi, vi, wi, vpi, wpi, ri, inv_mi, skin, dt):
@@ -587,17 +653,22 @@ class DEM:
 
     @ti.kernel
     def build_neighbours(self):
-        """Verlet lists: every j with |x_i - x_j| < R_i + R_j + skin + vskin, ordered by pid.
+        """Half Verlet lists: every j with pid_j > pid_i and |x_i - x_j| < R_i + R_j + skin + vskin,
+        ordered by pid; then the reverse lists (who lists i), ordered by the owner's pid.
 
         The order by partner pid makes each bead's force sum independent of
         when the lists were built and of the memory order. Reads x, radius,
-        pid, cells; writes nbr_n, nbr, x_ref, rebuild, flags.
+        pid, cells; writes nbr_n, nbr, rev_n, rev, x_ref, rebuild, flags.
         """
         g = self.grid[None]
         extra = self.skin[None] + self.vskin[None]
         NB = ti.static(self.max_neighbours)
-        for i in range(self.n[None]):
-            xi, ri = self.x[i], self.radius[i]
+        P = ti.static(self.pair_capacity)
+        n = self.n[None]
+        for i in range(n):
+            self.rev_n[i] = 0
+        for i in range(n):
+            xi, ri, pi = self.x[i], self.radius[i], self.pid[i]
             cc = self.cell_coords(xi)
             cnt = 0
             for dz in range(-1, 2):
@@ -613,7 +684,7 @@ class DEM:
                             c = (nz_ * g[1] + ny_) * g[0] + nx_
                             for k in range(self.cell_start[c], self.cell_start[c + 1]):
                                 j = self.cell_list[k]
-                                if j != i:
+                                if self.pid[j] > pi:
                                     d = self.nearest_image(xi - self.x[j])
                                     reach = ri + self.radius[j] + extra
                                     if d.dot(d) < reach * reach:
@@ -632,6 +703,52 @@ class DEM:
                 self.nbr[i, m + 1] = item
             self.nbr_n[i] = cnt
             self.x_ref[i] = xi
+        for i in range(n):
+            for k in range(self.nbr_n[i]):
+                ti.atomic_add(self.rev_n[self.nbr[i, k]], 1)
+                self.rpos[i, k] = -1  # until placed (a full pair store leaves it so)
+        # exclusive scan of rev_n into rev_start: block sums, serial scan of the blocks, blocks
+        nb = (n + SCAN_BLOCK - 1) // SCAN_BLOCK
+        for b in range(nb):
+            acc = 0
+            for j in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, n)):
+                acc += self.rev_n[j]
+            self.rev_block[b] = acc
+        for _ in range(1):
+            acc = 0
+            for q in range(nb):
+                c = self.rev_block[q]
+                self.rev_block[q] = acc
+                acc += c
+            self.rev_start[n] = acc
+            if acc > P:
+                ti.atomic_min(self.flags[F_NEIGHBOURS], -1)  # the pair store is full
+        for b in range(nb):
+            acc = self.rev_block[b]
+            for j in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, n)):
+                self.rev_start[j] = acc
+                self.rev_fill[j] = 0
+                acc += self.rev_n[j]
+        for i in range(n):
+            for k in range(self.nbr_n[i]):
+                j = self.nbr[i, k]
+                r = self.rev_start[j] + ti.atomic_add(self.rev_fill[j], 1)  # order varies; sorted below
+                if r < P:
+                    self.rev[r] = i * NB + k
+        for j in range(n):
+            a0 = self.rev_start[j]
+            a1 = ti.min(a0 + self.rev_n[j], P)
+            for a in range(a0 + 1, a1):
+                item = self.rev[a]
+                key = self.pid[item // NB]
+                m = a - 1
+                while m >= a0 and self.pid[self.rev[m] // NB] > key:
+                    self.rev[m + 1] = self.rev[m]
+                    m -= 1
+                self.rev[m + 1] = item
+            for a in range(a0, a1):
+                e = self.rev[a]
+                self.rpos[e // NB, e % NB] = a
         self.rebuild[None] = 0
 
     def rebuild_lists(self):
@@ -651,11 +768,10 @@ class DEM:
             body.kick_drift(dt)
         if self.rebuild[None]:
             self.rebuild_lists()
-        self.forces(dt)
+        self.forces(dt, 1)  # with the beads' second half kick
         if body is not None:
             self.intruder_contacts(dt)
             body.kick(dt)
-        self.kick(dt)
 
     @ti.kernel
     def predict_static(self):
@@ -673,7 +789,7 @@ class DEM:
         """
         self.predict_static()
         self.rebuild_lists()
-        self.forces(0.0)
+        self.forces(0.0, 0)
         if self.body is not None:
             self.intruder_contacts(0.0)
 
@@ -781,6 +897,7 @@ class DEM:
                 self.hist_n[self.pid[i]] = 0
                 for wl in range(6):
                     self.wall_dt[self.pid[i], wl] = z
+                self.wall_mask[self.pid[i]] = 0
                 if ti.static(self.has_ext):
                     self.f_ext[i] = z
         self.rebuild[None] = 1
@@ -836,10 +953,10 @@ class DEM:
                 dist2 = d.dot(d)
                 if dist2 < rsum * rsum:
                     delta = rsum - ti.sqrt(dist2)
-                    e += 0.25 * k_n * delta * delta  # half of the pair's energy
+                    e += 0.5 * k_n * delta * delta  # the owner's pair (half lists)
             for u in range(self.hist_n[p]):
                 dt_ = self.hist_dt[p, u]
-                e += 0.25 * k_t * dt_.dot(dt_)
+                e += 0.5 * k_t * dt_.dot(dt_)  # the owner holds the pair's history
             for wl in range(6):
                 if self.wall_on[wl]:
                     axis = wl // 2
@@ -908,6 +1025,8 @@ class DEM:
         self.hist_pid.from_numpy(padded(st["hist_pid"], -1))
         self.hist_dt.from_numpy(padded(st["hist_dt"]))
         self.wall_dt.from_numpy(padded(st["wall_dt"]))
+        held = np.any(st["wall_dt"] != 0.0, axis=2)  # (n, 6): which walls hold history
+        self.wall_mask.from_numpy(padded((held * (1 << np.arange(6))).sum(axis=1).astype(np.int32)))
         self.vp.from_numpy(padded(st["vp"]))
         self.wp.from_numpy(padded(st["wp"]))
         self.max_overlap[None] = float(st["max_overlap"])

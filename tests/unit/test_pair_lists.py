@@ -1,0 +1,170 @@
+"""Half neighbour lists and the two-pass force gather of the DEM (physics/dem/solver.py).
+
+Each pair is listed once, by the bead of lower pid; the partner's share reaches it through the
+reverse lists and the stamped pair store. References:
+- the lists: brute force over all pairs, |x_i - x_j| < R_i + R_j + skin + vskin, owner = lower pid;
+- the forces at t = 0 (no tangential history, dt = 0): the spring-dashpot law written out in numpy
+  from laws.py's docstring, summed over all overlapping pairs, for a dense polydisperse cluster
+  with random linear and angular velocities (relative tolerance 1e-12 of the largest force);
+- momentum: the pair forces sum to zero to round-off (1e-12 of the largest force);
+- determinism: the same beads in another memory order give the same bits, per pid, over 40 steps
+  with contact history (each bead sums its pairs in pid order);
+- the guards: an own list beyond its capacity and a full pair store set their flags, and the
+  run stops with a message that names the limit.
+"""
+import numpy as np
+import pytest
+
+from dem_helpers import GLASS, TABLE1, scene_from, started_model
+from dpib_taichi.errors import RunFailure
+from dpib_taichi.physics.dem.solver import BIG, DEM, F_NEIGHBOURS
+from dpib_taichi.simulation import Simulation
+
+N = 150
+BOX = 0.006
+
+
+def _cluster(seed=3):
+    """N polydisperse beads (d = 0.5 mm +- 5%) on a jittered cubic lattice of pitch 0.95 d around
+    the box centre (overlaps up to ~10% of d, 4-6 contacts each), random velocities (0.2 m/s) and
+    spins (300 rad/s)."""
+    rng = np.random.default_rng(seed)
+    r = 0.5 * 5e-4 * (1.0 + 0.05 * rng.uniform(-1, 1, N))
+    g = np.stack(np.meshgrid(np.arange(5), np.arange(5), np.arange(6), indexing="ij"), -1).reshape(-1, 3)
+    pos = BOX / 2 + 0.95 * 5e-4 * (g - g.mean(axis=0)) + rng.uniform(-1e-5, 1e-5, (N, 3))
+    return pos, rng.normal(0, 0.2, (N, 3)), rng.normal(0, 300.0, (N, 3)), r
+
+
+@pytest.fixture(scope="module")
+def model():
+    sc = scene_from(dict(size=[BOX] * 3, gravity=[0.0, 0.0, 0.0]), dict(**GLASS, count=N, seed=1),
+                    dict(TABLE1), dict(end=0.01))
+    return started_model(sc), sc
+
+
+def _load(m, order):
+    pos, vel, w, r = _cluster()
+    m.dem.load(pos[order], vel[order], w[order], r[order], density=GLASS["density"],
+               pid=np.asarray(order, dtype=np.int32))
+    m.dem.prime(m.dt)
+    m.step_index = 0
+
+
+def _by_pid(d, field):
+    n = d.n[None]
+    a = getattr(d, field).to_numpy()[:n]
+    out = np.empty_like(a)
+    out[d.pid.to_numpy()[:n]] = a
+    return out
+
+
+def test_lists_are_the_brute_force_half_lists(model):
+    m, _ = model
+    _load(m, np.arange(N))
+    d = m.dem
+    n = d.n[None]
+    x, r, pid = d.x.to_numpy()[:n], d.radius.to_numpy()[:n], d.pid.to_numpy()[:n]
+    reach = r[:, None] + r[None, :] + d.skin[None] + d.vskin[None]
+    dist = np.linalg.norm(x[:, None] - x[None, :], axis=2)
+    nbr, nbr_n = d.nbr.to_numpy(), d.nbr_n.to_numpy()
+    rev, rs, rn, rpos = d.rev.to_numpy(), d.rev_start.to_numpy(), d.rev_n.to_numpy(), d.rpos.to_numpy()
+    NB = d.max_neighbours
+    total = 0
+    for i in range(n):
+        want = sorted((j for j in range(n) if pid[j] > pid[i] and dist[i, j] < reach[i, j]), key=lambda j: pid[j])
+        assert list(nbr[i, :nbr_n[i]]) == want
+        owners = sorted((j for j in range(n) if pid[j] < pid[i] and dist[i, j] < reach[i, j]), key=lambda j: pid[j])
+        ent = rev[rs[i]:rs[i] + rn[i]]
+        assert list(ent // NB) == owners
+        for a, e in enumerate(ent):
+            assert nbr[e // NB, e % NB] == i and rpos[e // NB, e % NB] == rs[i] + a
+        total += nbr_n[i]
+    assert rs[n] == total and total > 2 * n  # a lattice cluster: its axis neighbours at least
+    assert d.read_flags()[F_NEIGHBOURS] == BIG
+
+
+def test_forces_at_start_match_the_law_pair_by_pair(model):
+    m, sc = model
+    _load(m, np.arange(N))
+    d = m.dem
+    law = sc.derived["law_pp"]
+    x, v, w = d.x.to_numpy()[:N], d.v.to_numpy()[:N], d.w.to_numpy()[:N]
+    r, mass = d.radius.to_numpy()[:N], d.mass.to_numpy()[:N]
+    F, T = np.zeros((N, 3)), np.zeros((N, 3))
+    contacts = 0
+    for a in range(N):
+        for b in range(N):
+            if a == b:
+                continue
+            dv = x[a] - x[b]
+            dist = np.linalg.norm(dv)
+            delta = r[a] + r[b] - dist
+            if delta <= 0.0:
+                continue
+            contacts += 1
+            n = dv / dist
+            m_eff = 1.0 / (1.0 / mass[a] + 1.0 / mass[b])
+            eta_n = 2.0 * law.c_n * np.sqrt(m_eff * law.k_n)
+            eta_t = 2.0 * law.c_t * np.sqrt(2.0 / 7.0 * m_eff * law.k_t)
+            v_rel = v[a] - v[b] + np.cross(n, r[a] * w[a] + r[b] * w[b])
+            v_n = v_rel @ n
+            v_t = v_rel - v_n * n
+            f_n = law.k_n * delta - eta_n * v_n
+            f_t = -eta_t * v_t  # no tangential displacement yet (t = 0)
+            cap = law.friction * abs(f_n)
+            if np.linalg.norm(f_t) > cap:
+                f_t *= cap / np.linalg.norm(f_t)
+            F[a] += f_n * n + f_t
+            T[a] += np.cross(-r[a] * n, f_t)
+    assert contacts > 2 * N  # most beads touch several others
+    got_f, got_t = d.f.to_numpy()[:N], d.t.to_numpy()[:N]
+    np.testing.assert_allclose(got_f, F, rtol=0, atol=1e-12 * np.abs(F).max())
+    np.testing.assert_allclose(got_t, T, rtol=0, atol=1e-12 * np.abs(T).max())
+    assert np.abs(got_f.sum(axis=0)).max() < 1e-12 * np.abs(F).max()
+
+
+def test_memory_order_does_not_change_the_bits(model):
+    m, _ = model
+    runs = []
+    for order in (np.arange(N), np.random.default_rng(7).permutation(N)):
+        _load(m, order)
+        held = 0
+        for _ in range(40):
+            m.step()
+            held = max(held, int(m.dem.hist_n.to_numpy()[:N].sum()))
+        d = m.dem
+        runs.append({k: _by_pid(d, k) for k in ("x", "v", "w", "f", "t")})
+    assert held > N  # contacts with tangential history took part
+    for k in runs[0]:
+        np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
+
+
+def test_list_and_pair_store_overflow_stop_the_run(model):
+    m, _ = model
+    d = m.dem
+    # 40 beads within reach of each other: the lowest pid owns 39 > 32 pairs
+    rng = np.random.default_rng(2)
+    k = 40
+    pos = BOX / 2 + rng.uniform(-5e-5, 5e-5, (k, 3))
+    z = np.zeros((k, 3))
+    d.load(pos, z, z, np.full(k, 2.5e-4), density=GLASS["density"])
+    d.clear_flags()
+    d.rebuild_lists()
+    assert d.read_flags()[F_NEIGHBOURS] == 0
+    sim = Simulation(m, writer=None, quiet=True)
+    with pytest.raises(RunFailure, match="has more than 32 beads within reach"):
+        sim.guard()
+    # a DEM with wide own lists but a pair store of 16 per bead: 60 beads, 1770 pairs > 64 * 16
+    small = DEM(64, 4096, 16, neighbours=64)
+    small.configure([BOX] * 3, ["x-", "x+", "y-", "y+", "z-"], [0.0, 0.0, 0.0], m.scene.derived["law_pp"],
+                    m.scene.derived["law_pw"], 5e-4)
+    k = 60
+    pos = BOX / 2 + rng.uniform(-5e-5, 5e-5, (k, 3))
+    z = np.zeros((k, 3))
+    small.load(pos, z, z, np.full(k, 2.5e-4), density=GLASS["density"])
+    small.rebuild_lists()
+    assert small.read_flags()[F_NEIGHBOURS] == -1
+    m.dem = small
+    with pytest.raises(RunFailure, match="more than 1024 listed pairs"):
+        Simulation(m, writer=None, quiet=True).guard()
+    m.dem = d
