@@ -2,7 +2,7 @@
 
     python benchmarks/dem_throughput.py [--beads 32768] [--arch cpu|cuda] [--threads N]
                                         [--steps 2000] [--no-lammps] [--lammps-np 2]
-                                        [--cache cold|warm] [--out-dir DIR]
+                                        [--cache cold|warm] [--repeat 3] [--out-dir DIR]
 
 The bed (issue 2): N beads of 0.5 mm (Gaussian sigma 0.02 mm, truncated at
 3 sigma, seed 2), 2500 kg/m^3, in a box with a 2 x 2 cm footprint (the
@@ -26,7 +26,10 @@ Steps 1-2 run in a child process, so the benchmark process itself starts
 cold (compile time, peak memory).
 
 Ours: build, load, prime, --warmup steps, then --steps timed steps with
-time.perf_counter around the loop and a device sync after it. Reported:
+time.perf_counter around the loop and a device sync after it; --repeat times
+(each from the same bed), alternating with LAMMPS's runs, and the fastest
+run of each code is the one reported (the machine's speed drifts by tens of
+per cent between minutes; every run's time is printed). Reported:
 particle-steps/s = N * steps / seconds; compile s = (load + prime + first step)
 on a cold start minus the same done warm; with --cache cold (default) the
 offline cache is a fresh empty directory, so that is a full compile; peak
@@ -338,7 +341,10 @@ def gpu_process_mib():
     return None
 
 
-def run_ours(a, st):
+def run_ours(a, st, between=None):
+    """Our timed runs: --repeat times (load, --warmup steps, --steps timed steps), each from the
+    same bed; between(r) runs after timed run r (LAMMPS's run r, so the two alternate and share
+    the machine's slow and fast minutes). Reported: the fastest run (and every run's seconds)."""
     from dpib_taichi import backend
     arch_used = backend.init(a.arch, "f64", a.threads)
     n = st["diameter"].shape[0]
@@ -350,18 +356,26 @@ def run_ours(a, st):
     m.step()
     d.n[None]
     first = time.perf_counter() - t0
-    for _ in range(a.warmup):
-        m.step()
-    sync()
-    builds0 = getattr(d, "builds", 0)
-    t0 = time.perf_counter()
-    for _ in range(a.steps):
-        m.step()
-    d.n[None]
-    sync()
-    wall = time.perf_counter() - t0
-    timed_builds = getattr(d, "builds", 0) - builds0
-    check_flags(m, "timed run")
+    walls, timed_builds = [], 0
+    for r in range(a.repeat):
+        if r:
+            load_state(m, st)
+            m.step()
+        for _ in range(a.warmup):
+            m.step()
+        sync()
+        builds0 = getattr(d, "builds", 0)
+        t0 = time.perf_counter()
+        for _ in range(a.steps):
+            m.step()
+        d.n[None]
+        sync()
+        walls.append(time.perf_counter() - t0)
+        timed_builds = getattr(d, "builds", 0) - builds0
+        check_flags(m, "timed run")
+        if between is not None:
+            between(r)
+    wall = min(walls)
     hist_mean = float(d.hist_n.to_numpy()[:n].mean())
     max_overlap = float(d.max_overlap[None])
     # split: a sync after each kernel, in DEM.step's order. With a Verlet list (DEM.rebuild_lists)
@@ -406,6 +420,7 @@ def run_ours(a, st):
     d.n[None]
     warm_first = time.perf_counter() - t0
     out = dict(code="dpib_taichi", arch=arch_used, threads=a.threads, beads=n, steps=a.steps, seconds=wall,
+               seconds_each=walls,
                psps=n * a.steps / wall, ms_per_step=1e3 * wall / a.steps, compile_s=first - warm_first,
                first_s=first, cache=a.cache, peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                field_mib=field_bytes(d) / 2**20, hist_contacts_per_bead=hist_mean, max_overlap=max_overlap,
@@ -493,6 +508,7 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--warmup", type=int, default=20)
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs of each code, alternating; the fastest is reported")
     ap.add_argument("--split-steps", type=int, default=100, help="steps timed kernel by kernel")
     ap.add_argument("--relax", type=int, default=8000, help="relaxation steps when the bed is built")
     ap.add_argument("--quench", type=int, default=0, help="zero velocities every this many relaxation steps (0: never)")
@@ -537,16 +553,36 @@ def main(argv=None):
     if a.cache == "cold":
         tmp_cache = tempfile.mkdtemp(prefix="ticache_")
         os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tmp_cache
-    ours, scene = run_ours(a, st)
+    lam_runs, why = [], ("--no-lammps" if a.no_lammps else None)
+    scene_box = {}
+
+    def lammps_turn(r):
+        if "why" not in scene_box:  # until LAMMPS fails once
+            res, err = run_lammps(a, st, scene_box["scene"], cache_dir)
+            if res:
+                lam_runs.append(res)
+                print(f"  run {r + 1}: LAMMPS {res['ms_per_step']:.2f} ms/step", flush=True)
+            elif err:
+                scene_box["why"] = err
+
+    if not a.no_lammps:
+        from dpib_taichi.scene import toml_text
+        from dpib_taichi.scene.load import load_scene
+        scene_box["scene"] = load_scene(text=toml_text.dumps(scene_dict([float(v) for v in st["box"]])), place=False)
+    ours, scene = run_ours(a, st, None if a.no_lammps else lammps_turn)
     if tmp_cache:
         shutil.rmtree(tmp_cache, ignore_errors=True)
-    print(f"ours: {ours['psps']:.3e} particle-steps/s ({ours['ms_per_step']:.2f} ms/step), compile "
+    print(f"ours: {ours['psps']:.3e} particle-steps/s ({ours['ms_per_step']:.2f} ms/step, fastest of "
+          f"{', '.join(f'{1e3 * w / a.steps:.2f}' for w in ours['seconds_each'])}), compile "
           f"{ours['compile_s']:.2f} s (offline cache {a.cache}), peak RSS {ours['peak_rss_mib']:.0f} MiB", flush=True)
     print("split (ms/step): " + ", ".join(f"{k} {v:.3f}" for k, v in ours["split_ms"].items()), flush=True)
-
-    lam, why = (None, "--no-lammps") if a.no_lammps else run_lammps(a, st, scene, cache_dir)
-    if lam:
-        print(f"LAMMPS: {lam['psps']:.3e} particle-steps/s ({lam['ms_per_step']:.2f} ms/step) on {lam['procs']} ranks",
+    why = why or scene_box.get("why")
+    lam = None
+    if lam_runs:
+        lam = dict(min(lam_runs, key=lambda x: x["seconds"]))
+        lam["seconds_each"] = [x["seconds"] for x in lam_runs]
+        print(f"LAMMPS: {lam['psps']:.3e} particle-steps/s ({lam['ms_per_step']:.2f} ms/step, fastest of "
+              f"{', '.join(f'{1e3 * x / a.steps:.2f}' for x in lam['seconds_each'])}) on {lam['procs']} ranks",
               flush=True)
     else:
         print(f"LAMMPS skipped: {why}", flush=True)
@@ -564,7 +600,10 @@ def main(argv=None):
         rows.append(f"| LAMMPS {lam['version']} gran/hooke/history | cpu | {lam['procs']} MPI | {lam['beads']} | "
                     f"{lam['steps']} | {lam['seconds']:.2f} | {lam['ms_per_step']:.2f} | {lam['psps']:.3e} | - | - |")
         rows.append("")
-        rows.append(f"ratio ours/LAMMPS (particle-steps/s): **{ours['psps'] / lam['psps']:.3f}**")
+        rows.append(f"ratio ours/LAMMPS (particle-steps/s): **{ours['psps'] / lam['psps']:.3f}** (fastest of "
+                    f"{a.repeat} alternating runs each; ours ms/step "
+                    f"{', '.join(f'{1e3 * w / a.steps:.2f}' for w in ours['seconds_each'])}, LAMMPS "
+                    f"{', '.join(f'{1e3 * w / a.steps:.2f}' for w in lam['seconds_each'])})")
     split = ours["split_ms"]
     tot = sum(split.values())
     names = list(split)

@@ -2,13 +2,14 @@
 
 Each pair is listed once, by the bead of lower pid; the partner's share reaches it through the
 reverse lists and the stamped pair store. References:
-- the lists: brute force over all pairs, |x_i - x_j| < R_i + R_j + skin + vskin, owner = lower pid;
+- the lists: brute force over all pairs, |x_i - x_j| < R_i + R_j + margin, owner = lower pid;
 - the forces at t = 0 (no tangential history, dt = 0): the spring-dashpot law written out in numpy
   from laws.py's docstring, summed over all overlapping pairs, for a dense polydisperse cluster
   with random linear and angular velocities (relative tolerance 1e-12 of the largest force);
 - momentum: the pair forces sum to zero to round-off (1e-12 of the largest force);
 - determinism: the same beads in another memory order give the same bits, per pid, over 40 steps
-  with contact history (each bead sums its pairs in pid order);
+  with contact history (each bead sums its pairs in pid order), and so do the narrowest and the
+  widest list margin;
 - the guards: an own list beyond its capacity and a full pair store set their flags, and the
   run stops with a message that names the limit.
 """
@@ -64,7 +65,7 @@ def test_lists_are_the_brute_force_half_lists(model):
     d = m.dem
     n = d.n[None]
     x, r, pid = d.x.to_numpy()[:n], d.radius.to_numpy()[:n], d.pid.to_numpy()[:n]
-    reach = r[:, None] + r[None, :] + d.skin[None] + d.vskin[None]
+    reach = r[:, None] + r[None, :] + d.margin[None]
     dist = np.linalg.norm(x[:, None] - x[None, :], axis=2)
     nbr, nbr_n = d.nbr.to_numpy(), d.nbr_n.to_numpy()
     rev, rs, rn, rpos = d.rev.to_numpy(), d.rev_start.to_numpy(), d.rev_n.to_numpy(), d.rpos.to_numpy()
@@ -135,6 +136,31 @@ def test_memory_order_does_not_change_the_bits(model):
         d = m.dem
         runs.append({k: _by_pid(d, k) for k in ("x", "v", "w", "f", "t")})
     assert held > N  # contacts with tangential history took part
+    for k in runs[0]:
+        np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
+
+
+def test_list_margin_does_not_change_the_bits(model):
+    """The margin (adapted at each build, DEM.adapt_margin) sets how many pairs are listed and how
+    soon the lists are outlived, never which pairs touch: the narrowest and the widest give the
+    same bits over 60 steps of the exploding cluster (beads up to ~1 m/s, several rebuilds)."""
+    m, _ = model
+    d = m.dem
+    lo, hi = d.margin_range
+    runs, builds = [], []
+    for margin in (lo, hi):
+        _load(m, np.arange(N))
+        d.margin_range = (margin, margin)
+        d.margin_now = margin
+        d.margin[None] = margin
+        d.rebuild_lists()
+        b0 = d.builds
+        for _ in range(60):
+            m.step()
+        builds.append(d.builds - b0)
+        runs.append({k: _by_pid(d, k) for k in ("x", "v", "w", "f", "t")})
+    d.margin_range = (lo, hi)
+    assert builds[0] > builds[1] >= 1  # the narrow lists were rebuilt more often
     for k in runs[0]:
         np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
 

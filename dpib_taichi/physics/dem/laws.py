@@ -51,11 +51,13 @@ vec3 = ti.types.vector(3, float)
 def rotate_into_plane(d_t, n):
     """Project d_t onto the plane normal to n, keeping its length (frame rotation)."""
     d_len2 = d_t.dot(d_t)
-    proj = d_t - d_t.dot(n) * n
-    p_len2 = proj.dot(proj)
-    out = proj
-    if p_len2 > 0.0 and p_len2 != d_len2:
-        out = proj * (ti.sqrt(d_len2) * ti.rsqrt(p_len2))
+    out = d_t
+    if d_len2 > 0.0:  # a new contact has nothing to turn
+        proj = d_t - d_t.dot(n) * n
+        p_len2 = proj.dot(proj)
+        out = proj
+        if p_len2 > 0.0 and p_len2 != d_len2:
+            out = proj * ti.sqrt(d_len2 / p_len2)
     return out
 
 

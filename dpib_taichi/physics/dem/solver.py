@@ -51,7 +51,8 @@ intruder-wall contacts (the wall law with m_eff = m_I).
 import numpy as np
 import taichi as ti
 
-from .constants import NEIGHBOURS, PAIRS_PER_BEAD, SKIN, VSKIN, cell_reach
+from .constants import (LIST_MARGIN, LIST_MARGIN_MIN, MARGIN_LONG, MARGIN_SHORT, MARGIN_STEP, NEIGHBOURS,
+                        PAIRS_PER_BEAD, SKIN, cell_reach)
 from .laws import damping_coefficients, spring_dashpot
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
@@ -99,13 +100,17 @@ class DEM:
             raise ValueError("periodic side boundaries with an intruder are not supported")
         v3 = lambda shape: ti.Vector.field(3, float, shape)  # noqa: E731
         # state, by memory index
-        self.x, self.v, self.w, self.f, self.t = v3(N), v3(N), v3(N), v3(N), v3(N)
-        self.vp, self.wp = v3(N), v3(N)  # velocities predicted at t^{n+1} for the dashpots
-        self.radius = ti.field(float, N)
+        # placed side by side what the pair loop reads of a partner: (x, R) for every listed
+        # pair, (v, w, vp, wp, 1/m, pid) for a contact (fewer cache lines per pair)
+        vs = lambda: ti.Vector.field(3, float)  # noqa: E731
+        self.x, self.v, self.w = vs(), vs(), vs()
+        self.vp, self.wp = vs(), vs()  # velocities predicted at t^{n+1} for the dashpots
+        self.radius, self.inv_mass, self.pid = ti.field(float), ti.field(float), ti.field(ti.i32)
+        ti.root.dense(ti.i, N).place(self.x, self.radius)
+        ti.root.dense(ti.i, N).place(self.v, self.w, self.vp, self.wp, self.inv_mass, self.pid)
+        self.f, self.t = v3(N), v3(N)
         self.mass = ti.field(float, N)
-        self.inv_mass = ti.field(float, N)
         self.inv_inertia = ti.field(float, N)
-        self.pid = ti.field(ti.i32, N)
         if self.has_ext:
             self.f_ext = v3(N)
         # contact history, by pid
@@ -134,8 +139,11 @@ class DEM:
         self.stamp = ti.field(ti.i32, ())
         self.x_ref = v3(N)
         self.rebuild = ti.field(ti.i32, ())
-        self.vskin = ti.field(float, ())
+        self.margin = ti.field(float, ())  # list reach beyond contact (m)
         self.builds = 0
+        self.since_build = 0  # DEM steps since the last list build
+        self.margin_range = (0.0, 0.0)
+        self.margin_now = 0.0
         # cells
         self.cell_id = ti.field(ti.i32, N)
         self.cell_rank = ti.field(ti.i32, N)
@@ -197,7 +205,9 @@ class DEM:
         d_min = d_max if d_min is None else d_min
         skin = SKIN * d_min
         self.skin[None] = skin
-        self.vskin[None] = VSKIN * d_min
+        self.margin_range = (LIST_MARGIN_MIN * d_min, LIST_MARGIN * d_min)
+        self.margin_now = self.margin_range[1]
+        self.margin[None] = self.margin_now
         self.d_max[None] = d_max
         reach = cell_reach(d_max, d_min)
         grid = [max(1, int(box[i] // reach)) for i in range(3)]
@@ -612,12 +622,15 @@ class DEM:
 
         v^{n+1/2} = v^n + (dt/2) a^n, x^{n+1} = x^n + dt v^{n+1/2},
         vp = v^{n+1/2} + (dt/2) a^n (same for w, wp).
-        Sets rebuild when a bead has moved more than half the list skin. On a periodic axis the
+        Sets rebuild when a bead has moved so far that the lists may miss a contact of the
+        coming kick window: |x - x_ref| + |vp| dt/2 > margin/2 (a pair left out at the build
+        was at least margin apart; while every bead stays under the bound, its gap exceeds
+        (|vp_a| + |vp_b|) dt/2, more than it can close within the window). On a periodic axis the
         new position is wrapped into [0, L) (x <- x - L floor(x/L)) and the move is taken to the
         nearest image.
         Reads f, t, inv_mass, inv_inertia, x_ref; writes v, w, x, vp, wp, rebuild.
         """
-        half_skin2 = self.vskin[None] * self.vskin[None]
+        half_margin = 0.5 * self.margin[None]
         if self.fixed[None] == 0:
             for i in range(self.n[None]):
                 dv = 0.5 * dt * self.f[i] * self.inv_mass[i]
@@ -640,7 +653,11 @@ class DEM:
                 self.vp[i] = self.v[i] + dv
                 self.wp[i] = self.w[i] + dw
                 move = self.nearest_image(self.x[i] - self.x_ref[i])
-                if move.dot(move) > 0.25 * half_skin2:
+                vp2 = self.vp[i].dot(self.vp[i])
+                allowed = half_margin
+                if vp2 > 0.0:
+                    allowed -= 0.5 * dt * ti.sqrt(vp2)
+                if allowed < 0.0 or move.dot(move) > allowed * allowed:
                     self.rebuild[None] = 1
 
     @ti.kernel
@@ -653,7 +670,7 @@ class DEM:
 
     @ti.kernel
     def build_neighbours(self):
-        """Half Verlet lists: every j with pid_j > pid_i and |x_i - x_j| < R_i + R_j + skin + vskin,
+        """Half Verlet lists: every j with pid_j > pid_i and |x_i - x_j| < R_i + R_j + margin,
         ordered by pid; then the reverse lists (who lists i), ordered by the owner's pid.
 
         The order by partner pid makes each bead's force sum independent of
@@ -661,7 +678,7 @@ class DEM:
         pid, cells; writes nbr_n, nbr, rev_n, rev, x_ref, rebuild, flags.
         """
         g = self.grid[None]
-        extra = self.skin[None] + self.vskin[None]
+        extra = self.margin[None]
         NB = ti.static(self.max_neighbours)
         P = ti.static(self.pair_capacity)
         n = self.n[None]
@@ -755,19 +772,42 @@ class DEM:
         self.bin()
         self.build_neighbours()
         self.builds += 1
+        self.since_build = 0
+
+    def adapt_margin(self):
+        """Choose the list margin for the coming build from how long the last lists lasted.
+
+        A wide margin lists more pairs (every step walks them); a narrow one is outlived sooner
+        (every build costs about as much as a few dozen steps). Lists outlived within
+        MARGIN_SHORT steps widen it by MARGIN_STEP, lists that lasted past MARGIN_LONG narrow
+        it, within [LIST_MARGIN_MIN, LIST_MARGIN] d_min (the cells are sized for the widest).
+        The forces do not depend on the margin (every pair that can touch within the window is
+        listed, whatever the margin), so this changes the speed only, never the bits.
+        """
+        lo, hi = self.margin_range
+        m = self.margin_now
+        if self.since_build < MARGIN_SHORT:
+            m = min(hi, m * MARGIN_STEP)
+        elif self.since_build > MARGIN_LONG:
+            m = max(lo, m / MARGIN_STEP)
+        if m != self.margin_now:
+            self.margin_now = m
+            self.margin[None] = m
 
     def step(self, dt: float):
         """One DEM step (after the first force evaluation).
 
-        The lists are rebuilt when kick_drift flags a bead that moved more than
-        half the list skin (one integer read back per step).
+        The lists are rebuilt when kick_drift flags a bead that moved too far for them
+        (one integer read back per step).
         """
         body = self.body
         self.kick_drift(dt)
         if body is not None:
             body.kick_drift(dt)
         if self.rebuild[None]:
+            self.adapt_margin()
             self.rebuild_lists()
+        self.since_build += 1
         self.forces(dt, 1)  # with the beads' second half kick
         if body is not None:
             self.intruder_contacts(dt)
