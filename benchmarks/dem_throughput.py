@@ -269,8 +269,8 @@ def load_state(m, st):
 def check_flags(m, where):
     from dpib_taichi.physics.dem.solver import BIG
     fl = m.dem.read_flags()
-    names = ("slot overflow", "overlap", "NaN", "escape")
-    bad = [f"{names[k]} (pid {fl[k]})" for k in range(4) if fl[k] != BIG]
+    names = ("slot overflow", "overlap", "NaN", "escape", "neighbour-list or pair-store overflow")
+    bad = [f"{names[k]} (pid {fl[k]})" for k in range(5) if fl[k] != BIG]
     if bad:
         raise SystemExit(f"{where}: guard tripped: {', '.join(bad)}")
 
@@ -614,7 +614,7 @@ def main(argv=None):
              "| " + " | ".join(f"{split[k]:.3f} ({100 * split[k] / tot:.0f}%)" for k in names) + f" | {tot:.3f} |",
              "", f"Bed: {contacts['per_bead']:.2f} bead-bead contacts per bead (overlap > 0, numpy cell grid), "
              f"{contacts['wall_per_bead']:.3f} wall contacts per bead, {100 * contacts['rattlers']:.1f}% beads with none; "
-             f"history slots in use after the run: {ours['hist_contacts_per_bead']:.2f} per bead; max overlap "
+             f"history slots in use after the run: {ours['hist_contacts_per_bead']:.2f} per bead (each pair's owner only); max overlap "
              f"{ours['max_overlap']:.2e} d; box {[round(float(v), 4) for v in st['box']]} m; grid {ours['grid']} cells."]
     text = "\n".join(rows)
     print()

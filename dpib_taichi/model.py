@@ -17,7 +17,7 @@ every step index that is a multiple of n_sub:
         4. interpolate u^{n+1}, grad p^{n+1}; F_d = beta_a (u - v_a) with the same beta_a,
            F_p = -V_a grad p: f_ext, held over the substeps (momentum exchanged exactly:
            the beads receive minus what the gas received)
-    DEM step: kick-drift -> [list rebuild] -> forces (contacts, walls, gravity, f_ext) -> kick
+    DEM step: kick-drift -> [list rebuild] -> forces (contacts, walls, gravity, f_ext) with the kick
 
 With [intruder] (physics/intruder.py, coupling/ib.py) the intruder advances in lockstep with
 the beads inside the DEM step (its kick-drift after the beads', its bead and wall contacts
@@ -112,12 +112,13 @@ class Model:
         exch.drag_frozen()
 
     def step(self):
-        if self.reorder_steps and self.step_index % self.reorder_steps == 0 and self.step_index > 0:
+        moves = not self.fixed or self.body is not None  # a fixed bed alone never moves: no DEM work
+        if moves and self.reorder_steps and self.step_index % self.reorder_steps == 0 and self.step_index > 0:
             self.dem.bin()  # the permutation from the current positions only: the same after a resume
             self.dem.reorder()
         if self.gas is not None and self.step_index % self.n_sub == 0:
             self.flow_step()
-        if not self.fixed or self.body is not None:  # a fixed bed alone never moves: no DEM work
+        if moves:
             self.dem.step(self.dt)
         self.step_index += 1
 

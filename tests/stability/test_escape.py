@@ -50,3 +50,24 @@ def test_bead_over_the_open_top_is_taken_out_and_the_run_goes_on():
     assert a["radius"][0] == 0.0 and a["position"][0][2] > L
     assert a["radius"][1] == r and abs(a["position"][1][2] - r) < 1e-3 * r
     assert np.allclose(a["velocity"][1], 0.0, atol=1e-6)
+
+
+def test_bead_out_through_a_side_face_under_a_lid_is_parked_without_harm():
+    """A closed lid (z+ wall) and an open x+ face: a bead shot sideways leaves through x+ at
+    t = 1 mm / (1 m/s) = 1 ms and is parked above the top, behind the lid. A parked bead has no
+    mass and no radius: it must take part in no wall or bead contact (the wall dashpot of a
+    massless bead is infinite: NaN before the fix), and the run finishes."""
+    r = 0.5 * GLASS["diameter"]
+    data = dict(name="side_escape", domain=dict(size=[0.004, 0.004, 0.004], walls=["x-", "y-", "y+", "z-", "z+"]),
+                particles=dict(**GLASS, positions=[[0.003, 0.002, 0.002], [0.001, 0.002, r]],
+                               velocities=[[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+                contact=TABLE1, time=dict(end=0.01), output=dict(series_interval=0.001))
+    sc = load_scene(text=toml_text.dumps(data), name="side_escape")
+    m = started_model(sc)
+    sim = Simulation(m, writer=None, quiet=True)
+    assert sim.run() == "finished"
+    a = m.dem.arrays()
+    assert int(m.dem.n_escaped[None]) == 1
+    assert a["radius"][0] == 0.0 and a["position"][0][2] > 0.004  # parked behind the lid
+    assert np.all(np.isfinite(a["velocity"])) and np.allclose(a["velocity"][0], 0.0)
+    assert a["radius"][1] == r and abs(a["position"][1][2] - r) < 1e-3 * r

@@ -11,24 +11,27 @@ for the conservative part; the same half-kick scheme for the angular velocity:
     v^{n+1} = v^{n+1/2} + (dt/2) F^{n+1}/m
 The tangential displacement d_t advances with v_t^{n+1/2} dt.
 
-Neighbours: a counting sort of beads into cells no smaller than the largest
-diameter (integer atomics only), then each cell's list is ordered by particle
+Neighbours: a counting sort of beads into cells no smaller than d_max + LIST_MARGIN
+d_min (integer atomics only), then each cell's list is ordered by particle
 id; from the cells, half Verlet lists: a pair (i, j) is listed once, by the bead
 of lower pid (its owner), and a reverse list tells each bead which owners list it.
-Forces in two passes (forces()): the owner evaluates the law once per pair and
-stores its outputs; then every bead gathers its pairs in partner-pid order
-(owners of lower pid first, then its own), negating the owner's normal and
-tangential force, which is exactly the partner's view. So each bead's sum has a
-fixed order and the bits a full list would give, for any thread count and any
-memory order (DESIGN determinism policy), without float atomics. Float atomics
-are used only for diagnostics (maximum overlap, energy sums).
+The lists reach a margin beyond contact that adapt_margin() chooses at each
+build (0.1-0.3 d_min); kick_drift() calls for a build before any pair that can
+touch within the coming window could be missing. Forces in two passes (forces()):
+each bead sums gravity, its own pairs (partners of higher pid, in pid order;
+the law evaluated once per pair), walls and the rest, and leaves the partner's
+share of each own contact (-F and the partner's torque) in the partner's inbox;
+then each bead adds its inbox in owner-pid order. So each bead's sum has a
+fixed order: the same bits for any thread count, memory order or margin
+(DESIGN determinism policy), without float atomics, and F_j = -F_i exactly.
+Float atomics are used only for diagnostics (maximum overlap, energy sums).
 
 Contact history: per owner, `slots` entries (partner id, d_t), stored by the
 bead's persistent id ``pid`` (not its memory index), so re-binning and the
 periodic reordering by cell never move or invalidate it; the partner holds no
 copy (its d_t is the negative). A contact that finds no free slot sets the
 overflow flag and stops the run. (A checkpoint written when each bead kept its
-own copy resumes unchanged: the owner's copy is the one read, the others lapse.)
+own copy still resumes: the owner's copy is the one read, the partner's lapses.)
 
 Periodic side boundaries (only when the DEM is built with ``periodic=True``; nothing of
 this is compiled otherwise): the axes named at configure() (x and/or y) have no faces;
@@ -455,7 +458,7 @@ class DEM:
             self.hist_n[p] = kept
             # box walls: plane at 0 (normal +e) or at L (normal -e); most beads are far from all
             # (a bead far from all walls only clears the wall history it may still hold)
-            near_wall = ti.min(xi.min(), (box - xi).min()) < ri + skin
+            near_wall = ti.min(xi.min(), (box - xi).min()) < ri + skin and ri > 0.0  # (not a bead taken out)
             if near_wall:
                 weta_n, weta_t = damping_coefficients(wc_n, wc_t, wk_n, wk_t, inv_mi)
                 wmask = 0
@@ -654,7 +657,7 @@ class DEM:
                 self.wp[i] = self.w[i] + dw
                 move = self.nearest_image(self.x[i] - self.x_ref[i])
                 vp2 = self.vp[i].dot(self.vp[i])
-                allowed = half_margin
+                allowed = half_margin * (1.0 - 1e-6)  # strictly inside: no tie decides a contact
                 if vp2 > 0.0:
                     allowed -= 0.5 * dt * ti.sqrt(vp2)
                 if allowed < 0.0 or move.dot(move) > allowed * allowed:
@@ -674,8 +677,10 @@ class DEM:
         ordered by pid; then the reverse lists (who lists i), ordered by the owner's pid.
 
         The order by partner pid makes each bead's force sum independent of
-        when the lists were built and of the memory order. Reads x, radius,
-        pid, cells; writes nbr_n, nbr, rev_n, rev, x_ref, rebuild, flags.
+        when the lists were built and of the memory order. Beads taken out of the run
+        (radius 0, park_escaped) are listed with nobody. The stamps restart at each build.
+        Reads x, radius, pid, cells; writes nbr_n, nbr, rev_n, rev_fill, rev_start, rev_block,
+        rev, rpos, inbox_stamp, stamp, x_ref, rebuild, flags.
         """
         g = self.grid[None]
         extra = self.margin[None]
@@ -701,7 +706,7 @@ class DEM:
                             c = (nz_ * g[1] + ny_) * g[0] + nx_
                             for k in range(self.cell_start[c], self.cell_start[c + 1]):
                                 j = self.cell_list[k]
-                                if self.pid[j] > pi:
+                                if self.pid[j] > pi and ri > 0.0 and self.radius[j] > 0.0:
                                     d = self.nearest_image(xi - self.x[j])
                                     reach = ri + self.radius[j] + extra
                                     if d.dot(d) < reach * reach:
@@ -766,6 +771,8 @@ class DEM:
             for a in range(a0, a1):
                 e = self.rev[a]
                 self.rpos[e // NB, e % NB] = a
+                self.inbox_stamp[a] = 0
+        self.stamp[None] = 0  # forces() stamps from 1: no entry of an older list can match
         self.rebuild[None] = 0
 
     def rebuild_lists(self):
@@ -901,7 +908,7 @@ class DEM:
         from every bead and wall), in pid order of leaving (serial: deterministic). A bead
         outside through a wall face is left as it is (the escape guard then stops the run).
         Reads x, radius, wall_on, box; writes x, v, w, vp, wp, f, t, mass, radius, inv_mass,
-        inv_inertia, hist_n, wall_dt (and f_ext), n_escaped."""
+        inv_inertia, hist_n, wall_dt, wall_mask (and f_ext), n_escaped."""
         box = self.box[None]
         ti.loop_config(serialize=True)
         for i in range(self.n[None]):
@@ -998,7 +1005,7 @@ class DEM:
                 dt_ = self.hist_dt[p, u]
                 e += 0.5 * k_t * dt_.dot(dt_)  # the owner holds the pair's history
             for wl in range(6):
-                if self.wall_on[wl]:
+                if self.wall_on[wl] and ri > 0.0:  # (not a bead taken out: park_escaped)
                     axis = wl // 2
                     dist = ti.select(wl % 2 == 0, xi[axis], box[axis] - xi[axis])
                     delta = ri - dist
