@@ -301,6 +301,30 @@ class DEM:
         c = ti.cast(ti.floor(p * self.inv_h[None]), ti.i32)
         return ti.max(ti.min(c, g - 1), 0)
 
+    @ti.func
+    def _exclusive_scan(self, count: ti.template(), start: ti.template(), block: ti.template(), m):
+        """start[c] = count[0] + ... + count[c - 1] for c <= m (start[m]: the total). Block sums of
+        SCAN_BLOCK entries in parallel, the block totals serially (few), then each block.
+        Reads count; writes block, start."""
+        nb = (m + SCAN_BLOCK - 1) // SCAN_BLOCK
+        for b in range(nb):
+            s = 0
+            for c in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, m)):
+                s += count[c]
+            block[b] = s
+        for _ in range(1):  # serial
+            acc = 0
+            for q in range(nb):
+                s = block[q]
+                block[q] = acc
+                acc += s
+            start[m] = acc
+        for b in range(nb):
+            s = block[b]
+            for c in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, m)):
+                start[c] = s
+                s += count[c]
+
     @ti.kernel
     def bin(self):
         """Counting sort into cells. Reads x, pid; writes cell_count, cell_start, cell_list, cell_id, cell_rank."""
@@ -314,24 +338,7 @@ class DEM:
             c = (cc[2] * g[1] + cc[1]) * g[0] + cc[0]
             self.cell_id[i] = c
             self.cell_rank[i] = ti.atomic_add(self.cell_count[c], 1)
-        nb = (nc + SCAN_BLOCK - 1) // SCAN_BLOCK
-        for b in range(nb):
-            s = 0
-            for c in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, nc)):
-                s += self.cell_count[c]
-            self.block_off[b] = s
-        for _ in range(1):  # exclusive scan of the block totals, serial (nb is small)
-            acc = 0
-            for q in range(nb):
-                s = self.block_off[q]
-                self.block_off[q] = acc
-                acc += s
-        for b in range(nb):
-            s = self.block_off[b]
-            for c in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, nc)):
-                self.cell_start[c] = s
-                s += self.cell_count[c]
-        self.cell_start[nc] = n
+        self._exclusive_scan(self.cell_count, self.cell_start, self.block_off, nc)  # cell_start[nc] = n
         for i in range(n):
             self.cell_list[self.cell_start[self.cell_id[i]] + self.cell_rank[i]] = i
         for c in range(nc):
@@ -689,6 +696,7 @@ class DEM:
         n = self.n[None]
         for i in range(n):
             self.rev_n[i] = 0
+            self.rev_fill[i] = 0
         for i in range(n):
             xi, ri, pi = self.x[i], self.radius[i], self.pid[i]
             cc = self.cell_coords(xi)
@@ -729,28 +737,9 @@ class DEM:
             for k in range(self.nbr_n[i]):
                 ti.atomic_add(self.rev_n[self.nbr[i, k]], 1)
                 self.rpos[i, k] = -1  # until placed (a full pair store leaves it so)
-        # exclusive scan of rev_n into rev_start: block sums, serial scan of the blocks, blocks
-        nb = (n + SCAN_BLOCK - 1) // SCAN_BLOCK
-        for b in range(nb):
-            acc = 0
-            for j in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, n)):
-                acc += self.rev_n[j]
-            self.rev_block[b] = acc
-        for _ in range(1):
-            acc = 0
-            for q in range(nb):
-                c = self.rev_block[q]
-                self.rev_block[q] = acc
-                acc += c
-            self.rev_start[n] = acc
-            if acc > P:
-                ti.atomic_min(self.flags[F_NEIGHBOURS], -1)  # the pair store is full
-        for b in range(nb):
-            acc = self.rev_block[b]
-            for j in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, n)):
-                self.rev_start[j] = acc
-                self.rev_fill[j] = 0
-                acc += self.rev_n[j]
+        self._exclusive_scan(self.rev_n, self.rev_start, self.rev_block, n)
+        if self.rev_start[n] > P:
+            ti.atomic_min(self.flags[F_NEIGHBOURS], -1)  # the pair store is full
         for i in range(n):
             for k in range(self.nbr_n[i]):
                 j = self.nbr[i, k]
