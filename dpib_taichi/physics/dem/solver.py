@@ -362,7 +362,7 @@ class DEM:
         partner's share of each own pair in contact, (-F, (R_j n) x (-F_t)), goes to the
         partner's inbox with this call's stamp. Pass 2: each bead adds the inbox entries
         that carry the stamp, in owner-pid order, and with kick = 1 takes the second
-        half kick, v += (dt/2) F/m, w += (dt/2) T/I (what kick() does; fixed beds excepted).
+        half kick, v += (dt/2) F/m, w += (dt/2) T/I (fixed beds excepted).
         Each bead's sum has a fixed order, so the bits do not depend on the thread count
         or the memory order, and F_j = -F_i exactly (momentum to round-off).
 
@@ -669,14 +669,6 @@ class DEM:
                     allowed -= 0.5 * dt * ti.sqrt(vp2)
                 if allowed < 0.0 or move.dot(move) > allowed * allowed:
                     self.rebuild[None] = 1
-
-    @ti.kernel
-    def kick(self, dt: float):
-        """Second half kick. Reads f, t, inv_mass, inv_inertia; writes v, w."""
-        if self.fixed[None] == 0:
-            for i in range(self.n[None]):
-                self.v[i] += 0.5 * dt * self.f[i] * self.inv_mass[i]
-                self.w[i] += 0.5 * dt * self.t[i] * self.inv_inertia[i]
 
     @ti.kernel
     def build_neighbours(self):
