@@ -343,7 +343,7 @@ def gpu_process_mib():
 
 def run_ours(a, st, between=None):
     """Our timed runs: --repeat times (load, --warmup steps, --steps timed steps), each from the
-    same bed; between(r) runs after timed run r (LAMMPS's run r, so the two alternate and share
+    same bed; between(r, scene) runs after timed run r (LAMMPS's run r, so the two alternate and share
     the machine's slow and fast minutes). Reported: the fastest run (and every run's seconds)."""
     from dpib_taichi import backend
     arch_used = backend.init(a.arch, "f64", a.threads)
@@ -374,7 +374,7 @@ def run_ours(a, st, between=None):
         timed_builds = getattr(d, "builds", 0) - builds0
         check_flags(m, "timed run")
         if between is not None:
-            between(r)
+            between(r, scene)
     wall = min(walls)
     hist_mean = float(d.hist_n.to_numpy()[:n].mean())
     max_overlap = float(d.max_overlap[None])
@@ -553,22 +553,17 @@ def main(argv=None):
     if a.cache == "cold":
         tmp_cache = tempfile.mkdtemp(prefix="ticache_")
         os.environ["TI_OFFLINE_CACHE_FILE_PATH"] = tmp_cache
-    lam_runs, why = [], ("--no-lammps" if a.no_lammps else None)
-    scene_box = {}
+    lam_runs, lam_errors = [], []
 
-    def lammps_turn(r):
-        if "why" not in scene_box:  # until LAMMPS fails once
-            res, err = run_lammps(a, st, scene_box["scene"], cache_dir)
+    def lammps_turn(r, scene):
+        if not lam_errors:  # until LAMMPS fails once
+            res, err = run_lammps(a, st, scene, cache_dir)
             if res:
                 lam_runs.append(res)
                 print(f"  run {r + 1}: LAMMPS {res['ms_per_step']:.2f} ms/step", flush=True)
-            elif err:
-                scene_box["why"] = err
+            else:
+                lam_errors.append(err)
 
-    if not a.no_lammps:
-        from dpib_taichi.scene import toml_text
-        from dpib_taichi.scene.load import load_scene
-        scene_box["scene"] = load_scene(text=toml_text.dumps(scene_dict([float(v) for v in st["box"]])), place=False)
     ours, scene = run_ours(a, st, None if a.no_lammps else lammps_turn)
     if tmp_cache:
         shutil.rmtree(tmp_cache, ignore_errors=True)
@@ -576,7 +571,7 @@ def main(argv=None):
           f"{', '.join(f'{1e3 * w / a.steps:.2f}' for w in ours['seconds_each'])}), compile "
           f"{ours['compile_s']:.2f} s (offline cache {a.cache}), peak RSS {ours['peak_rss_mib']:.0f} MiB", flush=True)
     print("split (ms/step): " + ", ".join(f"{k} {v:.3f}" for k, v in ours["split_ms"].items()), flush=True)
-    why = why or scene_box.get("why")
+    why = "--no-lammps" if a.no_lammps else (lam_errors[0] if lam_errors else None)
     lam = None
     if lam_runs:
         lam = dict(min(lam_runs, key=lambda x: x["seconds"]))
