@@ -308,6 +308,7 @@ def prepare(a):
                   f"{m.dem.max_overlap[None]:.2e} d, {time.perf_counter() - t0:.1f} s", flush=True)
     check_flags(m, "relaxation")
     st = m.dem.arrays(by_pid=True)
+    m.dem.sync_history()  # the slots up to date with the lists' history
     np.savez(a.bed, position=st["position"], velocity=st["velocity"], angular_velocity=st["angular_velocity"],
              diameter=2.0 * st["radius"], box=np.asarray(box), relax_steps=a.relax, quench=a.quench, relax_e_n=a.relax_e_n,
              layers=layers, seed=SEED, version=CACHE_VERSION,
@@ -376,6 +377,8 @@ def run_ours(a, st, between=None):
         if between is not None:
             between(r, scene)
     wall = min(walls)
+    if hasattr(d, "sync_history"):
+        d.sync_history()  # the slots up to date with the lists' history
     hist_mean = float(d.hist_n.to_numpy()[:n].mean())
     max_overlap = float(d.max_overlap[None])
     # split: a sync after each kernel, in DEM.step's order. With a Verlet list (DEM.rebuild_lists)

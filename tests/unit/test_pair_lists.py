@@ -10,7 +10,8 @@ reverse lists and the stamped pair store. References:
 - determinism: the same beads in another memory order give the same bits, per pid, over 40 steps
   with contact history (each bead sums its pairs in pid order), and so do the narrowest and the
   widest list margin;
-- the guards: an own list beyond its capacity and a full pair store set their flags, and the
+- the guards: an own list beyond its capacity, a full pair store and more own contacts than
+  history slots set their flags, and the
   run stops with a message that names the limit.
 """
 import numpy as np
@@ -18,7 +19,7 @@ import pytest
 
 from dem_helpers import GLASS, TABLE1, scene_from, started_model
 from dpib_taichi.errors import RunFailure
-from dpib_taichi.physics.dem.solver import BIG, DEM, F_NEIGHBOURS
+from dpib_taichi.physics.dem.solver import BIG, DEM, F_NEIGHBOURS, F_OVERFLOW
 from dpib_taichi.simulation import Simulation
 
 N = 150
@@ -67,20 +68,20 @@ def test_lists_are_the_brute_force_half_lists(model):
     x, r, pid = d.x.to_numpy()[:n], d.radius.to_numpy()[:n], d.pid.to_numpy()[:n]
     reach = r[:, None] + r[None, :] + d.margin[None]
     dist = np.linalg.norm(x[:, None] - x[None, :], axis=2)
-    nbr, nbr_n = d.nbr.to_numpy(), d.nbr_n.to_numpy()
+    own, pair_j, owner = d.own_start.to_numpy(), d.pair_j.to_numpy(), d.pair_owner.to_numpy()
     rev, rs, rn, rpos = d.rev.to_numpy(), d.rev_start.to_numpy(), d.rev_n.to_numpy(), d.rpos.to_numpy()
-    NB = d.max_neighbours
     total = 0
     for i in range(n):
         want = sorted((j for j in range(n) if pid[j] > pid[i] and dist[i, j] < reach[i, j]), key=lambda j: pid[j])
-        assert list(nbr[i, :nbr_n[i]]) == want
+        assert list(pair_j[own[i]:own[i + 1]]) == want  # the packed own list, in partner-pid order
+        assert own[i] == total and all(owner[own[i]:own[i + 1]] == i)
         owners = sorted((j for j in range(n) if pid[j] < pid[i] and dist[i, j] < reach[i, j]), key=lambda j: pid[j])
         ent = rev[rs[i]:rs[i] + rn[i]]
-        assert list(ent // NB) == owners
+        assert list(owner[ent]) == owners
         for a, e in enumerate(ent):
-            assert nbr[e // NB, e % NB] == i and rpos[e // NB, e % NB] == rs[i] + a
-        total += nbr_n[i]
-    assert rs[n] == total and total > 2 * n  # a lattice cluster: its axis neighbours at least
+            assert pair_j[e] == i and rpos[e] == rs[i] + a
+        total += own[i + 1] - own[i]
+    assert rs[n] == total == own[n] and total > 2 * n  # a lattice cluster: its axis neighbours at least
     assert d.read_flags()[F_NEIGHBOURS] == BIG
 
 
@@ -132,7 +133,7 @@ def test_memory_order_does_not_change_the_bits(model):
         held = 0
         for _ in range(40):
             m.step()
-            held = max(held, int(m.dem.hist_n.to_numpy()[:N].sum()))
+            held = max(held, int(m.dem.state()["hist_n"].sum()))  # pairs with tangential history
         d = m.dem
         runs.append({k: _by_pid(d, k) for k in ("x", "v", "w", "f", "t")})
     assert held > N  # contacts with tangential history took part
@@ -194,3 +195,35 @@ def test_list_and_pair_store_overflow_stop_the_run(model):
     with pytest.raises(RunFailure, match="more than 1024 listed pairs"):
         Simulation(m, writer=None, quiet=True).guard()
     m.dem = d
+
+
+def test_more_contacts_than_history_slots_stop_the_run(model):
+    """A bead that owns more contacts than its history slots (contact.slots) would lose a
+    contact's tangential history at the next list build: the force pass flags it and the run
+    stops with a message that names the limit (never a silent loss)."""
+    m, _ = model
+    d = m.dem
+    few = DEM(64, 4096, 4)  # 4 slots
+    few.configure([BOX] * 3, ["x-", "x+", "y-", "y+", "z-"], [0.0, 0.0, 0.0], m.scene.derived["law_pp"],
+                  m.scene.derived["law_pw"], 5e-4)
+    # bead 0 (lowest pid, the owner of every pair) overlapped by six beads along +-x, +-y, +-z
+    # at 0.95 d; the six do not touch each other (>= 1.34 d apart)
+    e = np.vstack([np.eye(3), -np.eye(3)])
+    pos = BOX / 2 + np.vstack([np.zeros((1, 3)), 0.95 * 5e-4 * e])
+    z = np.zeros((7, 3))
+    few.load(pos, z, z, np.full(7, 2.5e-4), density=GLASS["density"])
+    few.clear_flags()
+    few.prime(m.dt)
+    assert few.read_flags()[F_OVERFLOW] == 0  # pid 0
+    m.dem = few
+    try:
+        with pytest.raises(RunFailure, match="contact-history overflow: .* has more than 4 contacts"):
+            Simulation(m, writer=None, quiet=True).guard()
+    finally:
+        m.dem = d
+    # four beads around it: as many contacts as slots, no flag
+    pos4 = pos[:5]
+    few.load(pos4, z[:5], z[:5], np.full(5, 2.5e-4), density=GLASS["density"])
+    few.clear_flags()
+    few.prime(m.dt)
+    assert few.read_flags()[F_OVERFLOW] == BIG

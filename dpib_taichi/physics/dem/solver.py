@@ -26,12 +26,16 @@ fixed order: the same bits for any thread count, memory order or margin
 (DESIGN determinism policy), without float atomics, and F_j = -F_i exactly.
 Float atomics are used only for diagnostics (maximum overlap, energy sums).
 
-Contact history: per owner, `slots` entries (partner id, d_t), stored by the
-bead's persistent id ``pid`` (not its memory index), so re-binning and the
-periodic reordering by cell never move or invalidate it; the partner holds no
-copy (its d_t is the negative). A contact that finds no free slot sets the
-overflow flag and stops the run. (A checkpoint written when each bead kept its
-own copy still resumes: the owner's copy is the one read, the partner's lapses.)
+Contact history: the owner's list entry of a pair holds its tangential displacement d_t
+(zero: no history; the partner holds no copy, its d_t is the negative), read and rewritten in
+sequence by the force loop, like the neighbour pages of LAMMPS's fix neigh/history. The lists
+hold memory indices, so before they are rebuilt or the beads reordered (and when the state
+is read) the history goes to per-owner slots stored by the bead's persistent id ``pid``:
+`slots` entries (partner pid, d_t); the new lists take it back from there. A bead that owns
+more contacts than slots sets the overflow flag and stops the run. Bead-wall (and
+bead-intruder) history is per bead, by memory index, permuted with the beads; checkpoints
+store all history by pid. (A checkpoint written when each bead kept its own copy of a pair's
+history still resumes: the owner's copy is the one read, the partner's lapses.)
 
 Periodic side boundaries (only when the DEM is built with ``periodic=True``; nothing of
 this is compiled otherwise): the axes named at configure() (x and/or y) have no faces;
@@ -43,7 +47,7 @@ three binning cells (so the 27-cell search never visits one cell twice).
 Intruder (only when the DEM is built with one; nothing is allocated or compiled otherwise):
 each bead tests its distance to the intruder's centre in the force loop and, in contact,
 gets the same spring-dashpot law with R_b = R_I, m_eff = (1/m_a + 1/m_I)^-1 and its own
-history field ``int_dt`` (by pid: one reserved slot, since a bead touches one intruder).
+history field ``int_dt`` (by memory index, permuted with the beads: a bead touches one intruder).
 The bead writes the reaction (-F, and the torque about the intruder's centre
 (R_I n) x (-F_t)) to a per-bead buffer; :meth:`intruder_contacts` then sums the buffer in
 fixed blocks of memory indices, and the blocks serially, so F_contact is a reduction in a
@@ -116,26 +120,37 @@ class DEM:
         self.inv_inertia = ti.field(float, N)
         if self.has_ext:
             self.f_ext = v3(N)
-        # contact history, by pid
+        # contact history between list builds: with the list entry (pair_dt below); across a
+        # build, a reorder and in checkpoints: per owner, by pid (the slots)
         self.hist_n = ti.field(ti.i32, N)
         self.hist_pid = ti.field(ti.i32, (N, S))
         self.hist_dt = v3((N, S))
+        self.hist_in_lists = False  # host: pair_dt holds the history (the slots are stale)
+        # bead-wall history, by memory index (permuted with the beads)
         self.wall_dt = v3((N, 6))
-        self.wall_mask = ti.field(ti.i32, N)  # bit wl: wall_dt[pid, wl] may be nonzero
+        self.wall_mask = ti.field(ti.i32, N)  # bit wl: wall_dt[i, wl] may be nonzero
         # neighbour lists (memory indices, ordered by partner pid), rebuilt on a displacement trigger
-        # half lists: bead i lists the partners of higher pid (it owns those pairs). The
-        # partners' side is flat (CSR): bead j's owners are rev[rev_start[j] : + rev_n[j]]
-        # (entries o * NB + k, in owner-pid order), and the owner's entry k leaves the
-        # partner's share of the pair in inbox[rpos[i, k]], stamped with the step's stamp
+        # half lists: bead i lists the partners of higher pid (it owns those pairs), first in
+        # a row nbr[i, :nbr_n[i]] (the build's scratch), then packed (CSR, what the force
+        # loop walks): i's pairs are the entries e in [own_start[i], own_start[i + 1]), each
+        # with its partner pair_j[e], its inbox position rpos[e] and the pair's tangential
+        # displacement pair_dt[e] (zero: no history). The partners' side is CSR too: bead j's
+        # owners' entries are rev[rev_start[j] : + rev_n[j]], in owner-pid order; the owner's
+        # entry e leaves the partner's share of the pair in inbox[rpos[e]], stamped with the
+        # step's stamp
         P = N * PAIRS_PER_BEAD
         self.pair_capacity = P
         self.nbr_n = ti.field(ti.i32, N)
         self.nbr = ti.field(ti.i32, (N, NB))
-        self.rpos = ti.field(ti.i32, (N, NB))
+        self.own_start = ti.field(ti.i32, N + 1)
+        self.pair_j = ti.field(ti.i32, P)
+        self.pair_owner = ti.field(ti.i32, P)
+        self.rpos = ti.field(ti.i32, P)
+        self.pair_dt = v3(P)
         self.rev_n = ti.field(ti.i32, N)
         self.rev_fill = ti.field(ti.i32, N)
         self.rev_start = ti.field(ti.i32, N + 1)
-        self.rev_block = ti.field(ti.i32, (N + SCAN_BLOCK - 1) // SCAN_BLOCK + 1)
+        self.bead_block = ti.field(ti.i32, (N + SCAN_BLOCK - 1) // SCAN_BLOCK + 1)  # scan scratch
         self.rev = ti.field(ti.i32, P)
         self.inbox = ti.Vector.field(6, float, P)  # (force, torque) on the partner
         self.inbox_stamp = ti.field(ti.i32, P)
@@ -179,7 +194,7 @@ class DEM:
         self.n_escaped = ti.field(ti.i32, ())  # beads taken out through an open face (park_escaped)
         self.sums = ti.field(float, 12)
         if body is not None:
-            self.int_dt = v3(N)  # bead-intruder tangential displacement, by pid
+            self.int_dt = v3(N)  # bead-intruder tangential displacement, by memory index
             self.c_on = ti.field(ti.i32, N)  # bead i touches the intruder (memory index)
             self.c_f, self.c_t = v3(N), v3(N)  # its force and torque on the intruder
             nb = (N + REDUCE_BLOCK - 1) // REDUCE_BLOCK
@@ -265,6 +280,7 @@ class DEM:
         self.hist_n.fill(0)
         self.hist_pid.fill(-1)
         self.hist_dt.fill(0)
+        self.hist_in_lists = False  # the lists are built from the slots (rebuild_lists)
         self.wall_dt.fill(0)
         self.wall_mask.fill(0)
         if self.has_ext:
@@ -366,9 +382,12 @@ class DEM:
         Each bead's sum has a fixed order, so the bits do not depend on the thread count
         or the memory order, and F_j = -F_i exactly (momentum to round-off).
 
-        Reads x, v, w, vp, wp, radius, mass, pid, nbr, rpos, rev_start, rev_n, history;
-        writes stamp, inbox, inbox_stamp, f, t (and v, w with kick), hist_n/hist_pid/hist_dt,
-        wall_dt, wall_mask, max_overlap, flags.
+        Each own entry's tangential displacement is read and rewritten in place (zero when
+        the pair does not touch); more own contacts than history slots set the overflow flag.
+
+        Reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt,
+        wall_dt, wall_mask, rev_start, rev_n, inbox, inbox_stamp; writes stamp, pair_dt, inbox,
+        inbox_stamp, f, t (and v, w with kick), wall_dt, wall_mask, max_overlap, flags.
         """
         self.stamp[None] = (self.stamp[None] + 1) % BIG
         stamp = self.stamp[None]
@@ -390,12 +409,12 @@ class DEM:
             inv_mi = self.inv_mass[i]
             fi = mi * grav
             ti_ = ti.Vector([0.0, 0.0, 0.0])
-            n_old = self.hist_n[p]
-            n_cur = n_old
-            mask = 0
+            touching = 0
             worst = 0.0
-            for k in range(self.nbr_n[i]):
-                j = self.nbr[i, k]
+            for e in range(self.own_start[i], ti.min(self.own_start[i + 1], P)):
+                d_old = self.pair_dt[e]
+                held = d_old.dot(d_old) > 0.0
+                j = self.pair_j[e]
                 d = self.nearest_image(xi - self.x[j])
                 rj = self.radius[j]
                 rsum = ri + rj
@@ -419,50 +438,30 @@ class DEM:
                     inv_dist = ti.rsqrt(dist2)
                     nrm = d * inv_dist
                     delta = rsum - dist2 * inv_dist
-                    q = self.pid[j]
-                    s = -1
-                    for u in range(n_old):
-                        if self.hist_pid[p, u] == q:
-                            s = u
-                    d_old = ti.Vector([0.0, 0.0, 0.0])
-                    if s >= 0:
-                        d_old = self.hist_dt[p, s]
                     s_m = ti.rsqrt(inv_mi + self.inv_mass[j])  # sqrt(m_eff)
                     eta_n, eta_t = eta_n0 * s_m, eta_t0 * s_m
                     v_half = vi - self.v[j] + nrm.cross(ri * wi + rj * self.w[j])
                     v_rel = vpi - self.vp[j] + nrm.cross(ri * wpi + rj * self.wp[j])
-                    f_n, f_t, d_new, phi = spring_dashpot(
+                    f_n, f_t, d_c, phi = spring_dashpot(
                         delta, nrm, v_half, v_rel, d_old, k_n, k_t, eta_n, eta_t, mu, dt)
                     if phi > 0.0:
-                        if s < 0:
-                            if n_cur < S:
-                                s = n_cur
-                                n_cur += 1
-                                self.hist_pid[p, s] = q
-                            else:
-                                ti.atomic_min(self.flags[F_OVERFLOW], p)
-                        if s >= 0:
-                            self.hist_dt[p, s] = d_new
-                            mask |= 1 << s
+                        self.pair_dt[e] = d_c
+                        held = False
+                        touching += 1
                         F = f_n * nrm + f_t
                         fi += F
                         ti_ += (-ri * nrm).cross(f_t)
                         t_j = (rj * nrm).cross(-f_t)
-                        r = self.rpos[i, k]
+                        r = self.rpos[e]
                         if r >= 0:
                             self.inbox[r] = ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]])
                             self.inbox_stamp[r] = stamp
                         # a pair's overlap counts for both beads; the owner's pid is the smaller
                         worst = ti.max(worst, delta / (2.0 * ti.min(ri, rj)))
-            # drop the slots of contacts that ended, keep the order of the rest
-            kept = 0
-            for u in range(n_cur):
-                if (mask >> u) & 1:
-                    if kept != u:
-                        self.hist_pid[p, kept] = self.hist_pid[p, u]
-                        self.hist_dt[p, kept] = self.hist_dt[p, u]
-                    kept += 1
-            self.hist_n[p] = kept
+                if held:  # the contact ended
+                    self.pair_dt[e] = ti.Vector([0.0, 0.0, 0.0])
+            if touching > S:  # more own contacts than the slots that carry them across a build
+                ti.atomic_min(self.flags[F_OVERFLOW], p)
             # box walls: plane at 0 (normal +e) or at L (normal -e); most beads are far from all
             # (a bead far from all walls only clears the wall history it may still hold)
             near_wall = ti.min(xi.min(), (box - xi).min()) < ri + skin and ri > 0.0  # (not a bead taken out)
@@ -482,19 +481,19 @@ class DEM:
                             v_half = vi + nrm.cross(ri * wi)
                             v_rel = vpi + nrm.cross(ri * wpi)
                             f_n, f_t, d_w, phi = spring_dashpot(
-                                delta, nrm, v_half, v_rel, self.wall_dt[p, wl], wk_n, wk_t, weta_n, weta_t, wmu, dt)
+                                delta, nrm, v_half, v_rel, self.wall_dt[i, wl], wk_n, wk_t, weta_n, weta_t, wmu, dt)
                             if phi > 0.0:
                                 d_new = d_w
                                 wmask |= 1 << wl
                                 fi += f_n * nrm + f_t
                                 ti_ += (-ri * nrm).cross(f_t)
                                 worst = ti.max(worst, delta / (2.0 * ri))
-                    self.wall_dt[p, wl] = d_new
-                self.wall_mask[p] = wmask
-            elif self.wall_mask[p] != 0:
+                    self.wall_dt[i, wl] = d_new
+                self.wall_mask[i] = wmask
+            elif self.wall_mask[i] != 0:
                 for wl in range(6):
-                    self.wall_dt[p, wl] = ti.Vector([0.0, 0.0, 0.0])
-                self.wall_mask[p] = 0
+                    self.wall_dt[i, wl] = ti.Vector([0.0, 0.0, 0.0])
+                self.wall_mask[i] = 0
             if ti.static(self.has_body):
                 f_b, t_b, w_b = self._bead_intruder(i, p, xi, vi, wi, vpi, wpi, ri, inv_mi, skin, dt)
                 fi += f_b
@@ -527,7 +526,7 @@ class DEM:
     @ti.func
     def _bead_intruder(self, i, p, xi, vi, wi, vpi, wpi, ri, inv_mi, skin, dt):
         """Contact of bead i (pid p) with the intruder: (force, torque on the bead, overlap
-        fraction). Writes int_dt[p], c_on[i] and, in contact, c_f[i], c_t[i]."""
+        fraction). Writes int_dt[i], c_on[i] and, in contact, c_f[i], c_t[i]."""
         B = self.body
         f_b = ti.Vector([0.0, 0.0, 0.0])
         t_b = ti.Vector([0.0, 0.0, 0.0])
@@ -552,7 +551,7 @@ class DEM:
                                                 self.law[2, 1], inv_mi + B.inv_mass[None])
             v_half = vi - B.v[None] + nrm.cross(ri * wi + RI * B.omega[None])
             v_rel = vpi - B.vp[None] + nrm.cross(ri * wpi + RI * B.wp[None])
-            f_n, f_t, d_i, phi = spring_dashpot(delta, nrm, v_half, v_rel, self.int_dt[p],
+            f_n, f_t, d_i, phi = spring_dashpot(delta, nrm, v_half, v_rel, self.int_dt[i],
                                                 self.law[2, 0], self.law[2, 1], eta_n, eta_t,
                                                 self.law[2, 4], dt)
             if phi > 0.0:
@@ -564,7 +563,7 @@ class DEM:
                 self.c_f[i] = -F
                 self.c_t[i] = (RI * nrm).cross(-f_t)
                 worst = delta / (2.0 * ti.min(ri, RI))
-        self.int_dt[p] = d_new
+        self.int_dt[i] = d_new
         self.c_on[i] = on
         return f_b, t_b, worst
 
@@ -641,8 +640,9 @@ class DEM:
         Reads f, t, inv_mass, inv_inertia, x_ref; writes v, w, x, vp, wp, rebuild.
         """
         half_margin = 0.5 * self.margin[None]
-        if self.fixed[None] == 0:
-            for i in range(self.n[None]):
+        moving = self.fixed[None] == 0
+        for i in range(self.n[None]):  # (the test inside: a loop under an `if` would run serially)
+            if moving:
                 dv = 0.5 * dt * self.f[i] * self.inv_mass[i]
                 dw = 0.5 * dt * self.t[i] * self.inv_inertia[i]
                 self.v[i] += dv
@@ -678,8 +678,11 @@ class DEM:
         The order by partner pid makes each bead's force sum independent of
         when the lists were built and of the memory order. Beads taken out of the run
         (radius 0, park_escaped) are listed with nobody. The stamps restart at each build.
-        Reads x, radius, pid, cells; writes nbr_n, nbr, rev_n, rev_fill, rev_start, rev_block,
-        rev, rpos, inbox_stamp, stamp, x_ref, rebuild, flags.
+        Each new entry takes its pair's tangential displacement from the owner's slots
+        (history_to_slots() must have run since the last force evaluation; zero when none).
+        Reads x, radius, pid, cells, hist_n, hist_pid, hist_dt; writes nbr_n, nbr, own_start,
+        pair_j, pair_owner, pair_dt, rpos, rev_n, rev_fill, rev_start, bead_block, rev,
+        inbox_stamp, stamp, x_ref, rebuild, flags.
         """
         g = self.grid[None]
         extra = self.margin[None]
@@ -725,42 +728,91 @@ class DEM:
                 self.nbr[i, m + 1] = item
             self.nbr_n[i] = cnt
             self.x_ref[i] = xi
-        for i in range(n):
-            for k in range(self.nbr_n[i]):
-                ti.atomic_add(self.rev_n[self.nbr[i, k]], 1)
-                self.rpos[i, k] = -1  # until placed (a full pair store leaves it so)
-        self._exclusive_scan(self.rev_n, self.rev_start, self.rev_block, n)
-        if self.rev_start[n] > P:
+        self._exclusive_scan(self.nbr_n, self.own_start, self.bead_block, n)
+        if self.own_start[n] > P:
             ti.atomic_min(self.flags[F_NEIGHBOURS], -1)  # the pair store is full
         for i in range(n):
+            # the row packed, each entry with the pair's history from the owner's slots
+            p = self.pid[i]
+            h_n = self.hist_n[p]
+            a0 = self.own_start[i]
             for k in range(self.nbr_n[i]):
-                j = self.nbr[i, k]
+                e = a0 + k
+                if e < P:
+                    j = self.nbr[i, k]
+                    q = self.pid[j]
+                    d_old = ti.Vector([0.0, 0.0, 0.0])
+                    for u in range(h_n):
+                        if self.hist_pid[p, u] == q:
+                            d_old = self.hist_dt[p, u]
+                    self.pair_j[e] = j
+                    self.pair_owner[e] = i
+                    self.pair_dt[e] = d_old
+                    self.rpos[e] = -1  # until placed
+                    ti.atomic_add(self.rev_n[j], 1)
+        self._exclusive_scan(self.rev_n, self.rev_start, self.bead_block, n)
+        for i in range(n):
+            for e in range(self.own_start[i], ti.min(self.own_start[i + 1], P)):
+                j = self.pair_j[e]
                 r = self.rev_start[j] + ti.atomic_add(self.rev_fill[j], 1)  # order varies; sorted below
-                if r < P:
-                    self.rev[r] = i * NB + k
+                self.rev[r] = e
         for j in range(n):
             a0 = self.rev_start[j]
             a1 = ti.min(a0 + self.rev_n[j], P)
             for a in range(a0 + 1, a1):
                 item = self.rev[a]
-                key = self.pid[item // NB]
+                key = self.pid[self.pair_owner[item]]
                 m = a - 1
-                while m >= a0 and self.pid[self.rev[m] // NB] > key:
+                while m >= a0 and self.pid[self.pair_owner[self.rev[m]]] > key:
                     self.rev[m + 1] = self.rev[m]
                     m -= 1
                 self.rev[m + 1] = item
             for a in range(a0, a1):
-                e = self.rev[a]
-                self.rpos[e // NB, e % NB] = a
+                self.rpos[self.rev[a]] = a
                 self.inbox_stamp[a] = 0
         self.stamp[None] = 0  # forces() stamps from 1: no entry of an older list can match
         self.rebuild[None] = 0
 
     def rebuild_lists(self):
+        self.sync_history()
         self.bin()
         self.build_neighbours()
+        self.hist_in_lists = True
         self.builds += 1
         self.since_build = 0
+
+    def sync_history(self):
+        """Bring the slots (hist_n, hist_pid, hist_dt, by pid) up to date with the history held
+        in the list entries; needed before the lists are rebuilt, the beads reordered or the
+        state read."""
+        if self.hist_in_lists:
+            self.history_to_slots()
+
+    @ti.kernel
+    def history_to_slots(self):
+        """Each owner's pairs with a tangential displacement into its slots, in partner-pid
+        order (the list order), the free slots cleared; more than `slots` of them sets the
+        overflow flag.
+        A zero displacement is no history (the law treats both alike).
+        Reads own_start, pair_j, pair_dt, pid; writes hist_n, hist_pid, hist_dt, flags."""
+        S = ti.static(self.slots)
+        P = ti.static(self.pair_capacity)
+        for i in range(self.n[None]):
+            p = self.pid[i]
+            h = 0
+            for e in range(self.own_start[i], ti.min(self.own_start[i + 1], P)):
+                d_t = self.pair_dt[e]
+                if d_t.dot(d_t) > 0.0:
+                    if h < S:
+                        self.hist_pid[p, h] = self.pid[self.pair_j[e]]
+                        self.hist_dt[p, h] = d_t
+                        h += 1
+                    else:
+                        ti.atomic_min(self.flags[F_OVERFLOW], p)
+            self.hist_n[p] = h
+            for u in range(h, S):  # free slots cleared: the slots are a function of the history alone
+                self.hist_pid[p, u] = -1
+                self.hist_dt[p, u] = ti.Vector([0.0, 0.0, 0.0])
 
     def adapt_margin(self):
         """Choose the list margin for the coming build from how long the last lists lasted.
@@ -821,63 +873,49 @@ class DEM:
         if self.body is not None:
             self.intruder_contacts(0.0)
 
-    @ti.kernel
     def reorder(self):
-        """Permute the bead arrays into cell order (new k <- old cell_list[k]).
+        """Permute the beads into cell order (new k <- old cell_list[k], from the last bin()).
 
-        Reads cell_list (from the last list build; any permutation is valid,
-        this one is spatially local); writes x, v, w, f, t,
-        radius, mass, inv_mass, inv_inertia, pid (and f_ext). History is
-        stored by pid and does not move.
+        The history held in the lists goes to the slots (by pid) first; the lists are then
+        stale and the next step rebuilds them.
+        """
+        self.sync_history()
+        self.hist_in_lists = False
+        self.permute()
+
+    @ti.func
+    def _permute(self, a: ti.template(), tmp: ti.template(), n):
+        """a[k] <- a[perm[k]] for k < n, through tmp."""
+        for k in range(n):
+            tmp[k] = a[self.perm[k]]
+        for k in range(n):
+            a[k] = tmp[k]
+
+    @ti.kernel
+    def permute(self):
+        """The permutation of reorder(). Any permutation is valid; this one is spatially local.
+
+        Reads cell_list; writes perm, x, v, w, f, t, radius, mass, inv_mass, inv_inertia, pid,
+        wall_dt, wall_mask (and f_ext, int_dt), rebuild. The slots are by pid and do not move.
         """
         n = self.n[None]
         for k in range(n):
             self.perm[k] = self.cell_list[k]
-        for k in range(n):
-            self.tmp_v[k] = self.x[self.perm[k]]
-        for k in range(n):
-            self.x[k] = self.tmp_v[k]
-        for k in range(n):
-            self.tmp_v[k] = self.v[self.perm[k]]
-        for k in range(n):
-            self.v[k] = self.tmp_v[k]
-        for k in range(n):
-            self.tmp_v[k] = self.w[self.perm[k]]
-        for k in range(n):
-            self.w[k] = self.tmp_v[k]
-        for k in range(n):
-            self.tmp_v[k] = self.f[self.perm[k]]
-        for k in range(n):
-            self.f[k] = self.tmp_v[k]
-        for k in range(n):
-            self.tmp_v[k] = self.t[self.perm[k]]
-        for k in range(n):
-            self.t[k] = self.tmp_v[k]
+        for a in ti.static((self.x, self.v, self.w, self.f, self.t)):
+            self._permute(a, self.tmp_v, n)
+        for a in ti.static((self.radius, self.mass, self.inv_mass, self.inv_inertia)):
+            self._permute(a, self.tmp_s, n)
+        for a in ti.static((self.pid, self.wall_mask)):
+            self._permute(a, self.tmp_i, n)
+        for wl in ti.static(range(6)):
+            for k in range(n):
+                self.tmp_v[k] = self.wall_dt[self.perm[k], wl]
+            for k in range(n):
+                self.wall_dt[k, wl] = self.tmp_v[k]
         if ti.static(self.has_ext):
-            for k in range(n):
-                self.tmp_v[k] = self.f_ext[self.perm[k]]
-            for k in range(n):
-                self.f_ext[k] = self.tmp_v[k]
-        for k in range(n):
-            self.tmp_s[k] = self.radius[self.perm[k]]
-        for k in range(n):
-            self.radius[k] = self.tmp_s[k]
-        for k in range(n):
-            self.tmp_s[k] = self.mass[self.perm[k]]
-        for k in range(n):
-            self.mass[k] = self.tmp_s[k]
-        for k in range(n):
-            self.tmp_s[k] = self.inv_mass[self.perm[k]]
-        for k in range(n):
-            self.inv_mass[k] = self.tmp_s[k]
-        for k in range(n):
-            self.tmp_s[k] = self.inv_inertia[self.perm[k]]
-        for k in range(n):
-            self.inv_inertia[k] = self.tmp_s[k]
-        for k in range(n):
-            self.tmp_i[k] = self.pid[self.perm[k]]
-        for k in range(n):
-            self.pid[k] = self.tmp_i[k]
+            self._permute(self.f_ext, self.tmp_v, n)
+        if ti.static(self.has_body):
+            self._permute(self.int_dt, self.tmp_v, n)
         self.rebuild[None] = 1  # the lists hold memory indices
 
     @ti.kernel
@@ -889,7 +927,7 @@ class DEM:
         from every bead and wall), in pid order of leaving (serial: deterministic). A bead
         outside through a wall face is left as it is (the escape guard then stops the run).
         Reads x, radius, wall_on, box; writes x, v, w, vp, wp, f, t, mass, radius, inv_mass,
-        inv_inertia, hist_n, wall_dt, wall_mask (and f_ext), n_escaped."""
+        inv_inertia, hist_n, pair_dt, wall_dt, wall_mask (and f_ext), n_escaped."""
         box = self.box[None]
         ti.loop_config(serialize=True)
         for i in range(self.n[None]):
@@ -923,9 +961,11 @@ class DEM:
                 self.inv_mass[i] = 0.0
                 self.inv_inertia[i] = 0.0
                 self.hist_n[self.pid[i]] = 0
+                for e in range(self.own_start[i], ti.min(self.own_start[i + 1], self.pair_capacity)):
+                    self.pair_dt[e] = z
                 for wl in range(6):
-                    self.wall_dt[self.pid[i], wl] = z
-                self.wall_mask[self.pid[i]] = 0
+                    self.wall_dt[i, wl] = z
+                self.wall_mask[i] = 0
                 if ti.static(self.has_ext):
                     self.f_ext[i] = z
         self.rebuild[None] = 1
@@ -957,7 +997,7 @@ class DEM:
         sums: 0 translational KE, 1 rotational KE, 2 gravitational PE (-m g.x),
         3 elastic energy (normal + tangential springs, bead-bead and bead-wall),
         4..6 linear momentum, 7 max speed.
-        Reads x, v, w, mass, radius, pid, nbr, history; writes sums.
+        Reads x, v, w, mass, radius, own_start, pair_j, pair_dt, wall_dt; writes sums.
         """
         for k in range(12):
             self.sums[k] = 0.0
@@ -974,16 +1014,15 @@ class DEM:
                 self.sums[4 + a] += mi * vi[a]
             ti.atomic_max(self.sums[7], vi.norm())
             e = 0.0
-            for k in range(self.nbr_n[i]):
-                j = self.nbr[i, k]
+            for a in range(self.own_start[i], ti.min(self.own_start[i + 1], self.pair_capacity)):
+                j = self.pair_j[a]
                 d = self.nearest_image(xi - self.x[j])
                 rsum = ri + self.radius[j]
                 dist2 = d.dot(d)
                 if dist2 < rsum * rsum:
                     delta = rsum - ti.sqrt(dist2)
                     e += 0.5 * k_n * delta * delta  # the owner's pair (half lists)
-            for u in range(self.hist_n[p]):
-                dt_ = self.hist_dt[p, u]
+                dt_ = self.pair_dt[a]
                 e += 0.5 * k_t * dt_.dot(dt_)  # the owner holds the pair's history
             for wl in range(6):
                 if self.wall_on[wl] and ri > 0.0:  # (not a bead taken out: park_escaped)
@@ -991,7 +1030,7 @@ class DEM:
                     dist = ti.select(wl % 2 == 0, xi[axis], box[axis] - xi[axis])
                     delta = ri - dist
                     if delta > 0.0:
-                        dw = self.wall_dt[p, wl]
+                        dw = self.wall_dt[i, wl]
                         e += 0.5 * wk_n * delta * delta + 0.5 * wk_t * dw.dot(dw)
             self.sums[3] += e
 
@@ -1016,19 +1055,28 @@ class DEM:
         return out
 
     def state(self) -> dict:
-        """Everything needed to resume bit for bit (memory order kept)."""
+        """Everything needed to resume bit for bit (memory order kept; the history by pid:
+        contact slots per owner, wall and intruder history per bead)."""
+        self.sync_history()
         n = self.n[None]
+        pid = self.pid.to_numpy()[:n]
+
+        def by_pid(a):
+            out = np.empty_like(a)
+            out[pid] = a
+            return out
+
         st = dict(x=self.x.to_numpy()[:n], v=self.v.to_numpy()[:n], w=self.w.to_numpy()[:n],
                   f=self.f.to_numpy()[:n], t=self.t.to_numpy()[:n], radius=self.radius.to_numpy()[:n],
                   mass=self.mass.to_numpy()[:n], pid=self.pid.to_numpy()[:n],
                   hist_n=self.hist_n.to_numpy()[:n], hist_pid=self.hist_pid.to_numpy()[:n],
-                  hist_dt=self.hist_dt.to_numpy()[:n], wall_dt=self.wall_dt.to_numpy()[:n],
+                  hist_dt=self.hist_dt.to_numpy()[:n], wall_dt=by_pid(self.wall_dt.to_numpy()[:n]),
                   vp=self.vp.to_numpy()[:n], wp=self.wp.to_numpy()[:n],
                   max_overlap=np.float64(self.max_overlap[None]), n_escaped=np.int64(self.n_escaped[None]))
         if self.has_ext:
             st["f_ext"] = self.f_ext.to_numpy()[:n]
         if self.body is not None:
-            st["int_dt"] = self.int_dt.to_numpy()[:n]
+            st["int_dt"] = by_pid(self.int_dt.to_numpy()[:n])
             st["int_wall_dt"] = self.int_wall_dt.to_numpy()
             st["int_overlap"] = np.float64(self.int_overlap[None])
             for k, v in self.body.checkpoint().items():
@@ -1052,8 +1100,10 @@ class DEM:
             raise ValueError(f"checkpoint has {S} history slots, this model {self.slots}")
         self.hist_pid.from_numpy(padded(st["hist_pid"], -1))
         self.hist_dt.from_numpy(padded(st["hist_dt"]))
-        self.wall_dt.from_numpy(padded(st["wall_dt"]))
-        held = np.any(st["wall_dt"] != 0.0, axis=2)  # (n, 6): which walls hold history
+        pid = np.asarray(st["pid"])
+        wall_dt = st["wall_dt"][pid]  # by pid in the checkpoint, by memory index here
+        self.wall_dt.from_numpy(padded(wall_dt))
+        held = np.any(wall_dt != 0.0, axis=2)  # (n, 6): which walls hold history
         self.wall_mask.from_numpy(padded((held * (1 << np.arange(6))).sum(axis=1).astype(np.int32)))
         self.vp.from_numpy(padded(st["vp"]))
         self.wp.from_numpy(padded(st["wp"]))
@@ -1062,7 +1112,7 @@ class DEM:
         if self.has_ext and "f_ext" in st:
             self.f_ext.from_numpy(padded(st["f_ext"]))
         if self.body is not None:
-            self.int_dt.from_numpy(padded(st["int_dt"]))
+            self.int_dt.from_numpy(padded(st["int_dt"][pid]))
             self.int_wall_dt.from_numpy(st["int_wall_dt"])
             self.int_overlap[None] = float(st["int_overlap"])
             self.body.restore({k[len("intruder_"):]: v for k, v in st.items() if k.startswith("intruder_")})
