@@ -373,10 +373,10 @@ def _cross_checks(scene: Scene, place: bool, unsafe: bool = False) -> list[str]:
     slots = c["slots"]
     real = 8 if t["precision"] == "f64" else 4
     # x v w f t vp wp x_ref (vec3) + radius mass 1/m 1/I (+ f_ext), wall history, slots, list rows
-    # (nbr), the pair store (packed lists: partner, owner, inbox position, tangential displacement;
-    # rev, stamp, inbox force + torque), cell and scan scratch
+    # (nbr), the pair store (packed lists: partner, owner, inbox position, tangential displacement,
+    # sqrt(m_eff); rev, stamp, inbox force + torque), cell and scan scratch
     per_bead = (real * (3 * 8 + 4 + 6 * 3) + 4 * 7 + slots * (4 + 3 * real) + NEIGHBOURS * 4
-                + PAIRS_PER_BEAD * (4 * 3 + 3 * real + 4 + 4 + 6 * real) + 4 * 9)
+                + PAIRS_PER_BEAD * (4 * 3 + 4 * real + 4 + 4 + 6 * real) + 4 * 9)
     cells = [max(1, int(box[i] // cell_reach(d_max, d_min))) for i in range(3)]
     n_cells = int(np.prod(cells))
     memory = int(n_beads * per_bead + n_cells * 4 * 3)

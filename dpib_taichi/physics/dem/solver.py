@@ -108,13 +108,15 @@ class DEM:
         v3 = lambda shape: ti.Vector.field(3, float, shape)  # noqa: E731
         # state, by memory index
         # placed side by side what the pair loop reads of a partner: (x, R) for every listed
-        # pair, (v, w, vp, wp, 1/m, pid) for a contact (fewer cache lines per pair)
+        # pair, (v, w, vp, wp) for a contact (96 bytes: two cache lines; the pair's sqrt(m_eff)
+        # comes with the list entry)
         vs = lambda: ti.Vector.field(3, float)  # noqa: E731
         self.x, self.v, self.w = vs(), vs(), vs()
         self.vp, self.wp = vs(), vs()  # velocities predicted at t^{n+1} for the dashpots
-        self.radius, self.inv_mass, self.pid = ti.field(float), ti.field(float), ti.field(ti.i32)
+        self.radius = ti.field(float)
         ti.root.dense(ti.i, N).place(self.x, self.radius)
-        ti.root.dense(ti.i, N).place(self.v, self.w, self.vp, self.wp, self.inv_mass, self.pid)
+        ti.root.dense(ti.i, N).place(self.v, self.w, self.vp, self.wp)
+        self.inv_mass, self.pid = ti.field(float, N), ti.field(ti.i32, N)
         self.f, self.t = v3(N), v3(N)
         self.mass = ti.field(float, N)
         self.inv_inertia = ti.field(float, N)
@@ -134,7 +136,8 @@ class DEM:
         # a row nbr[i, :nbr_n[i]] (the build's scratch), then packed (CSR, what the force
         # loop walks): i's pairs are the entries e in [own_start[i], own_start[i + 1]), each
         # with its partner pair_j[e], its inbox position rpos[e] and the pair's tangential
-        # displacement pair_dt[e] (zero: no history). The partners' side is CSR too: bead j's
+        # displacement pair_dt[e] (zero: no history) and sqrt(m_eff) pair_sm[e] (set at the
+        # build). The partners' side is CSR too: bead j's
         # owners' entries are rev[rev_start[j] : + rev_n[j]], in owner-pid order; the owner's
         # entry e leaves the partner's share of the pair in inbox[rpos[e]], stamped with the
         # step's stamp
@@ -147,6 +150,7 @@ class DEM:
         self.pair_owner = ti.field(ti.i32, P)
         self.rpos = ti.field(ti.i32, P)
         self.pair_dt = v3(P)
+        self.pair_sm = ti.field(float, P)  # sqrt(m_eff) of the pair
         self.rev_n = ti.field(ti.i32, N)
         self.rev_fill = ti.field(ti.i32, N)
         self.rev_start = ti.field(ti.i32, N + 1)
@@ -385,7 +389,7 @@ class DEM:
         Each own entry's tangential displacement is read and rewritten in place (zero when
         the pair does not touch); more own contacts than history slots set the overflow flag.
 
-        Reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt,
+        Reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt, pair_sm,
         wall_dt, wall_mask, rev_start, rev_n, inbox, inbox_stamp; writes stamp, pair_dt, inbox,
         inbox_stamp, f, t (and v, w with kick), wall_dt, wall_mask, max_overlap, flags.
         """
@@ -402,6 +406,7 @@ class DEM:
         limit = self.overlap_limit[None]
         skin = self.skin[None]
         eta_n0, eta_t0 = damping_coefficients(c_n, c_t, k_n, k_t, 1.0)  # per sqrt(kg)
+        weta_n0, weta_t0 = damping_coefficients(wc_n, wc_t, wk_n, wk_t, 1.0)
         for i in range(self.n[None]):  # pass 1
             xi, vi, wi = self.x[i], self.v[i], self.w[i]
             vpi, wpi = self.vp[i], self.wp[i]
@@ -438,7 +443,7 @@ class DEM:
                     inv_dist = ti.rsqrt(dist2)
                     nrm = d * inv_dist
                     delta = rsum - dist2 * inv_dist
-                    s_m = ti.rsqrt(inv_mi + self.inv_mass[j])  # sqrt(m_eff)
+                    s_m = self.pair_sm[e]  # sqrt(m_eff)
                     eta_n, eta_t = eta_n0 * s_m, eta_t0 * s_m
                     v_half = vi - self.v[j] + nrm.cross(ri * wi + rj * self.w[j])
                     v_rel = vpi - self.vp[j] + nrm.cross(ri * wpi + rj * self.wp[j])
@@ -465,32 +470,37 @@ class DEM:
             # box walls: plane at 0 (normal +e) or at L (normal -e); most beads are far from all
             # (a bead far from all walls only clears the wall history it may still hold)
             near_wall = ti.min(xi.min(), (box - xi).min()) < ri + skin and ri > 0.0  # (not a bead taken out)
+            held = self.wall_mask[i]  # bit wl: wall_dt[i, wl] may be nonzero
             if near_wall:
-                weta_n, weta_t = damping_coefficients(wc_n, wc_t, wk_n, wk_t, inv_mi)
+                s_w = ti.rsqrt(inv_mi)  # sqrt(m)
+                weta_n, weta_t = weta_n0 * s_w, weta_t0 * s_w
                 wmask = 0
                 for wl in range(6):
-                    d_new = ti.Vector([0.0, 0.0, 0.0])
-                    if self.wall_on[wl]:
-                        axis = wl // 2
-                        e = ti.Vector([ti.cast(axis == 0, float), ti.cast(axis == 1, float), ti.cast(axis == 2, float)])
-                        side = ti.cast(wl % 2, float)
-                        nrm = (1.0 - 2.0 * side) * e
-                        dist = (1.0 - side) * xi.dot(e) + side * (box - xi).dot(e)
-                        delta = ri - dist
-                        if delta > -skin:
-                            v_half = vi + nrm.cross(ri * wi)
-                            v_rel = vpi + nrm.cross(ri * wpi)
-                            f_n, f_t, d_w, phi = spring_dashpot(
-                                delta, nrm, v_half, v_rel, self.wall_dt[i, wl], wk_n, wk_t, weta_n, weta_t, wmu, dt)
-                            if phi > 0.0:
-                                d_new = d_w
-                                wmask |= 1 << wl
-                                fi += f_n * nrm + f_t
-                                ti_ += (-ri * nrm).cross(f_t)
-                                worst = ti.max(worst, delta / (2.0 * ri))
-                    self.wall_dt[i, wl] = d_new
+                    axis = wl // 2
+                    e = ti.Vector([ti.cast(axis == 0, float), ti.cast(axis == 1, float), ti.cast(axis == 2, float)])
+                    side = ti.cast(wl % 2, float)
+                    nrm = (1.0 - 2.0 * side) * e
+                    dist = (1.0 - side) * xi.dot(e) + side * (box - xi).dot(e)
+                    delta = ri - dist
+                    bit = 1 << wl
+                    if self.wall_on[wl] and delta > -skin:
+                        d_old = ti.Vector([0.0, 0.0, 0.0])
+                        if held & bit:
+                            d_old = self.wall_dt[i, wl]
+                        v_half = vi + nrm.cross(ri * wi)
+                        v_rel = vpi + nrm.cross(ri * wpi)
+                        f_n, f_t, d_w, phi = spring_dashpot(
+                            delta, nrm, v_half, v_rel, d_old, wk_n, wk_t, weta_n, weta_t, wmu, dt)
+                        if phi > 0.0:
+                            self.wall_dt[i, wl] = d_w
+                            wmask |= bit
+                            fi += f_n * nrm + f_t
+                            ti_ += (-ri * nrm).cross(f_t)
+                            worst = ti.max(worst, delta / (2.0 * ri))
+                    if (held & bit) and not (wmask & bit):  # the contact ended
+                        self.wall_dt[i, wl] = ti.Vector([0.0, 0.0, 0.0])
                 self.wall_mask[i] = wmask
-            elif self.wall_mask[i] != 0:
+            elif held != 0:
                 for wl in range(6):
                     self.wall_dt[i, wl] = ti.Vector([0.0, 0.0, 0.0])
                 self.wall_mask[i] = 0
@@ -680,8 +690,8 @@ class DEM:
         (radius 0, park_escaped) are listed with nobody. The stamps restart at each build.
         Each new entry takes its pair's tangential displacement from the owner's slots
         (history_to_slots() must have run since the last force evaluation; zero when none).
-        Reads x, radius, pid, cells, hist_n, hist_pid, hist_dt; writes nbr_n, nbr, own_start,
-        pair_j, pair_owner, pair_dt, rpos, rev_n, rev_fill, rev_start, bead_block, rev,
+        Reads x, radius, inv_mass, pid, cells, hist_n, hist_pid, hist_dt; writes nbr_n, nbr, own_start,
+        pair_j, pair_owner, pair_dt, pair_sm, rpos, rev_n, rev_fill, rev_start, bead_block, rev,
         inbox_stamp, stamp, x_ref, rebuild, flags.
         """
         g = self.grid[None]
@@ -748,6 +758,7 @@ class DEM:
                     self.pair_j[e] = j
                     self.pair_owner[e] = i
                     self.pair_dt[e] = d_old
+                    self.pair_sm[e] = ti.rsqrt(self.inv_mass[i] + self.inv_mass[j])
                     self.rpos[e] = -1  # until placed
                     ti.atomic_add(self.rev_n[j], 1)
         self._exclusive_scan(self.rev_n, self.rev_start, self.bead_block, n)
