@@ -25,7 +25,8 @@ It is not settled from a pour (that takes too long on 2 cores). Instead:
 Steps 1-2 run in a child process, so the benchmark process itself starts
 cold (compile time, peak memory).
 
-Ours: build, load, prime, --warmup steps, then --steps timed steps with
+Ours: build, load, prime, --warmup steps, then --steps timed steps (Model.advance, the
+fused stepping `dpib run` uses between outputs) with
 time.perf_counter around the loop and a device sync after it; --repeat times
 (each from the same bed), alternating with LAMMPS's runs, and the fastest
 run of each code is the one reported (the machine's speed drifts by tens of
@@ -367,8 +368,11 @@ def run_ours(a, st, between=None):
         sync()
         builds0 = getattr(d, "builds", 0)
         t0 = time.perf_counter()
-        for _ in range(a.steps):
-            m.step()
+        if hasattr(m, "advance"):
+            m.advance(a.steps)  # as dpib run steps between outputs (Simulation._run)
+        else:
+            for _ in range(a.steps):
+                m.step()
         d.n[None]
         sync()
         walls.append(time.perf_counter() - t0)

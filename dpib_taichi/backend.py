@@ -7,6 +7,12 @@ re-initialisation with other settings (``ti.reset``) leaves no dangling field.
 ``TI_ARCH`` in the environment would silently override the requested arch and
 a missing GPU would silently fall back to the CPU; we refuse both and record
 the arch actually used (:func:`arch_name`).
+
+Floating point: on the CPU, strict IEEE arithmetic (``fast_math=False``: no
+reassociation, no contraction into FMA, NaN tests kept), so a kernel's bits depend
+only on its operations, not on what the compiler saw around them: the fused DEM
+steps (DEM.advance) give the bits of single steps, whatever the output schedule
+that splits a run. On a GPU, Taichi's fast math (the speed that matters there).
 """
 from __future__ import annotations
 
@@ -50,7 +56,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
                "vulkan": ti.vulkan, "metal": ti.metal}[arch]
     kwargs = dict(arch=ti_arch, default_fp=ti.f64 if precision == "f64" else ti.f32,
                   default_ip=ti.i32, enable_fallback=False, offline_cache=True,
-                  debug=debug, log_level=ti.WARN, random_seed=0)
+                  debug=debug, log_level=ti.WARN, random_seed=0, fast_math=arch != "cpu")
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     try:

@@ -122,6 +122,25 @@ class Model:
             self.dem.step(self.dt)
         self.step_index += 1
 
+    def advance(self, k: int):
+        """k steps of step(). A model without gas or intruder runs the DEM's steps fused between
+        the reorders (DEM.advance: the same bits, one sweep and one parallel launch fewer per
+        step); the state in between is not a step boundary, so nothing may read it."""
+        if self.gas is not None or self.body is not None or self.fixed:
+            for _ in range(k):
+                self.step()
+            return
+        end = self.step_index + k
+        while self.step_index < end:
+            s = self.step_index
+            r = self.reorder_steps
+            if r and s % r == 0 and s > 0:
+                self.dem.bin()
+                self.dem.reorder()
+            stop = min(end, (s // r + 1) * r) if r else end
+            self.dem.advance(self.dt, stop - s)
+            self.step_index = stop
+
     @property
     def time(self) -> float:
         return self.step_index * self.dt

@@ -300,12 +300,12 @@ class Simulation:
             while m.step_index < self.end_steps:
                 target = self._next_event(m.step_index)
                 t0 = _time.perf_counter()
-                while m.step_index < target:
+                if first:
                     m.step()
-                    if first:
-                        m.dem.n[None]  # sync: the first step includes compilation
-                        self.compile_seconds = _time.perf_counter() - t0
-                        first = False
+                    m.dem.n[None]  # sync: the first step includes compilation
+                    self.compile_seconds = _time.perf_counter() - t0
+                    first = False
+                m.advance(target - m.step_index)
                 s = m.step_index
                 self.guard()
                 self.wall_seconds = _time.perf_counter() - t_start - self.compile_seconds - self.hook_seconds

@@ -227,3 +227,31 @@ def test_more_contacts_than_history_slots_stop_the_run(model):
     few.clear_flags()
     few.prime(m.dt)
     assert few.read_flags()[F_OVERFLOW] == BIG
+
+
+def test_fused_steps_give_the_bits_of_single_steps(model):
+    """Model.advance(k) (DEM.advance: each step's first half kick and drift taken by the previous
+    step's force kernel) against k calls of Model.step(): the same bits, over 40 steps of the
+    exploding cluster with contact history, list builds and reorders every 7 steps."""
+    m, _ = model
+    r0 = m.reorder_steps
+    m.reorder_steps = 7
+    try:
+        runs, builds = [], []
+        for fused in (False, True):
+            _load(m, np.arange(N))
+            b0 = m.dem.builds
+            if fused:
+                m.advance(17)
+                m.advance(23)
+            else:
+                for _ in range(40):
+                    m.step()
+            assert m.step_index == 40
+            builds.append(m.dem.builds - b0)
+            runs.append({k: _by_pid(m.dem, k) for k in ("x", "v", "w", "f", "t", "vp", "wp")})
+    finally:
+        m.reorder_steps = r0
+    assert builds[0] == builds[1] >= 5  # (the reorders at steps 7, 14, ..., 35 force a build each)
+    for k in runs[0]:
+        np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)

@@ -381,8 +381,9 @@ class DEM:
         order; the law evaluated once per pair) + walls (+ intruder, + external); the
         partner's share of each own pair in contact, (-F, (R_j n) x (-F_t)), goes to the
         partner's inbox with this call's stamp. Pass 2: each bead adds the inbox entries
-        that carry the stamp, in owner-pid order, and with kick = 1 takes the second
-        half kick, v += (dt/2) F/m, w += (dt/2) T/I (fixed beds excepted).
+        that carry the stamp, in owner-pid order, and with kick >= 1 takes the second
+        half kick, v += (dt/2) F/m, w += (dt/2) T/I (fixed beds excepted); with kick = 2
+        also the next step's first half kick and drift (_kick_drift_bead: see advance()).
         Each bead's sum has a fixed order, so the bits do not depend on the thread count
         or the memory order, and F_j = -F_i exactly (momentum to round-off).
 
@@ -390,8 +391,9 @@ class DEM:
         the pair does not touch); more own contacts than history slots set the overflow flag.
 
         Reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt, pair_sm,
-        wall_dt, wall_mask, rev_start, rev_n, inbox, inbox_stamp; writes stamp, pair_dt, inbox,
-        inbox_stamp, f, t (and v, w with kick), wall_dt, wall_mask, max_overlap, flags.
+        wall_dt, wall_mask, rev_start, rev_n, inbox, inbox_stamp (and x_ref, margin with kick = 2);
+        writes stamp, pair_dt, inbox, inbox_stamp, f, t (and v, w with kick; x, vp, wp, rebuild
+        with kick = 2), wall_dt, wall_mask, max_overlap, flags.
         """
         self.stamp[None] = (self.stamp[None] + 1) % BIG
         stamp = self.stamp[None]
@@ -518,6 +520,7 @@ class DEM:
             if worst > limit:
                 ti.atomic_min(self.flags[F_OVERLAP], p)
         moving = kick != 0 and self.fixed[None] == 0
+        half_margin = 0.5 * self.margin[None]
         for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order
             fi = self.f[i]
             ti_ = self.t[i]
@@ -532,6 +535,8 @@ class DEM:
             if moving:
                 self.v[i] += 0.5 * dt * fi * self.inv_mass[i]
                 self.w[i] += 0.5 * dt * ti_ * self.inv_inertia[i]
+                if kick == 2:  # the next step's first half kick and drift (advance())
+                    self._kick_drift_bead(i, dt, half_margin)
 
     @ti.func
     def _bead_intruder(self, i, p, xi, vi, wi, vpi, wpi, ri, inv_mi, skin, dt):
@@ -637,48 +642,54 @@ class DEM:
 
     @ti.kernel
     def kick_drift(self, dt: float):
-        """Half kick, drift, and the velocity prediction for the dashpots.
+        """Half kick, drift, and the velocity prediction for the dashpots (_kick_drift_bead).
 
-        v^{n+1/2} = v^n + (dt/2) a^n, x^{n+1} = x^n + dt v^{n+1/2},
-        vp = v^{n+1/2} + (dt/2) a^n (same for w, wp).
+        Reads f, t, inv_mass, inv_inertia, x_ref, margin; writes v, w, x, vp, wp, rebuild.
+        """
+        half_margin = 0.5 * self.margin[None]
+        moving = self.fixed[None] == 0
+        for i in range(self.n[None]):  # (the test inside: a loop under an `if` would run serially)
+            if moving:
+                self._kick_drift_bead(i, dt, half_margin)
+
+    @ti.func
+    def _kick_drift_bead(self, i, dt, half_margin):
+        """v^{n+1/2} = v^n + (dt/2) a^n, x^{n+1} = x^n + dt v^{n+1/2},
+        vp = v^{n+1/2} + (dt/2) a^n (same for w, wp), for bead i.
+
         Sets rebuild when a bead has moved so far that the lists may miss a contact of the
         coming kick window: |x - x_ref| + |vp| dt/2 > margin/2 (a pair left out at the build
         was at least margin apart; while every bead stays under the bound, its gap exceeds
         (|vp_a| + |vp_b|) dt/2, more than it can close within the window). On a periodic axis the
         new position is wrapped into [0, L) (x <- x - L floor(x/L)) and the move is taken to the
         nearest image.
-        Reads f, t, inv_mass, inv_inertia, x_ref; writes v, w, x, vp, wp, rebuild.
         """
-        half_margin = 0.5 * self.margin[None]
-        moving = self.fixed[None] == 0
-        for i in range(self.n[None]):  # (the test inside: a loop under an `if` would run serially)
-            if moving:
-                dv = 0.5 * dt * self.f[i] * self.inv_mass[i]
-                dw = 0.5 * dt * self.t[i] * self.inv_inertia[i]
-                self.v[i] += dv
-                self.w[i] += dw
-                xn = self.x[i] + dt * self.v[i]
-                if ti.static(self.has_periodic):
-                    box = self.box[None]
-                    for a in ti.static(range(2)):
-                        if self.per_on[a]:
-                            xn[a] -= box[a] * ti.floor(xn[a] / box[a])
-                            # a division that is not correctly rounded (fast math on a GPU)
-                            # can leave x one ulp outside [0, L): fold it back
-                            if xn[a] < 0.0:
-                                xn[a] += box[a]
-                            if xn[a] >= box[a]:
-                                xn[a] -= box[a]
-                self.x[i] = xn
-                self.vp[i] = self.v[i] + dv
-                self.wp[i] = self.w[i] + dw
-                move = self.nearest_image(self.x[i] - self.x_ref[i])
-                vp2 = self.vp[i].dot(self.vp[i])
-                allowed = half_margin * (1.0 - 1e-6)  # strictly inside: no tie decides a contact
-                if vp2 > 0.0:
-                    allowed -= 0.5 * dt * ti.sqrt(vp2)
-                if allowed < 0.0 or move.dot(move) > allowed * allowed:
-                    self.rebuild[None] = 1
+        dv = 0.5 * dt * self.f[i] * self.inv_mass[i]
+        dw = 0.5 * dt * self.t[i] * self.inv_inertia[i]
+        self.v[i] += dv
+        self.w[i] += dw
+        xn = self.x[i] + dt * self.v[i]
+        if ti.static(self.has_periodic):
+            box = self.box[None]
+            for a in ti.static(range(2)):
+                if self.per_on[a]:
+                    xn[a] -= box[a] * ti.floor(xn[a] / box[a])
+                    # a division that is not correctly rounded (fast math on a GPU)
+                    # can leave x one ulp outside [0, L): fold it back
+                    if xn[a] < 0.0:
+                        xn[a] += box[a]
+                    if xn[a] >= box[a]:
+                        xn[a] -= box[a]
+        self.x[i] = xn
+        self.vp[i] = self.v[i] + dv
+        self.wp[i] = self.w[i] + dw
+        move = self.nearest_image(self.x[i] - self.x_ref[i])
+        vp2 = self.vp[i].dot(self.vp[i])
+        allowed = half_margin * (1.0 - 1e-6)  # strictly inside: no tie decides a contact
+        if vp2 > 0.0:
+            allowed -= 0.5 * dt * ti.sqrt(vp2)
+        if allowed < 0.0 or move.dot(move) > allowed * allowed:
+            self.rebuild[None] = 1
 
     @ti.kernel
     def build_neighbours(self):
@@ -863,6 +874,25 @@ class DEM:
         if body is not None:
             self.intruder_contacts(dt)
             body.kick(dt)
+
+    def advance(self, dt: float, k: int):
+        """k steps, the same arithmetic as k calls of step() (the same bits), fused: the first
+        half kick and drift of each step after the first are taken by the previous step's
+        force kernel (forces(dt, 2)), so each step sweeps the beads once less and launches
+        one parallel loop less. Between the calls of a run nothing may read or change the
+        beads (the state is mid-step there); after it, the state is that of step(). For a
+        DEM without an intruder (whose kicks sit between the bead kicks)."""
+        if self.body is not None:
+            raise ValueError("advance() fuses the bead kicks: with an intruder, call step()")
+        if k <= 0:
+            return
+        self.kick_drift(dt)
+        for s in range(k):
+            if self.rebuild[None]:
+                self.adapt_margin()
+                self.rebuild_lists()
+            self.since_build += 1
+            self.forces(dt, 2 if s < k - 1 else 1)
 
     @ti.kernel
     def predict_static(self):
