@@ -726,11 +726,16 @@ class DEM:
                                 nx_ = (nx_ + g[0]) % g[0]
                             if self.per_on[1]:
                                 ny_ = (ny_ + g[1]) % g[1]
-                        if 0 <= nx_ < g[0] and 0 <= ny_ < g[1] and 0 <= nz_ < g[2]:
+                        if 0 <= nx_ < g[0] and 0 <= ny_ < g[1] and 0 <= nz_ < g[2] and ri > 0.0:
                             c = (nz_ * g[1] + ny_) * g[0] + nx_
-                            for k in range(self.cell_start[c], self.cell_start[c + 1]):
+                            # each cell's beads are in pid order (bin()): walk down from the
+                            # highest and stop at the first pid not above i's
+                            k = self.cell_start[c + 1] - 1
+                            while k >= self.cell_start[c]:
                                 j = self.cell_list[k]
-                                if self.pid[j] > pi and ri > 0.0 and self.radius[j] > 0.0:
+                                if self.pid[j] <= pi:
+                                    break
+                                if self.radius[j] > 0.0:
                                     d = self.nearest_image(xi - self.x[j])
                                     reach = ri + self.radius[j] + extra
                                     if d.dot(d) < reach * reach:
@@ -739,6 +744,7 @@ class DEM:
                                             cnt += 1
                                         else:
                                             ti.atomic_min(self.flags[F_NEIGHBOURS], self.pid[i])
+                                k -= 1
             for a in range(1, cnt):
                 item = self.nbr[i, a]
                 key = self.pid[item]
@@ -831,10 +837,12 @@ class DEM:
                         h += 1
                     else:
                         ti.atomic_min(self.flags[F_OVERFLOW], p)
-            self.hist_n[p] = h
-            for u in range(h, S):  # free slots cleared: the slots are a function of the history alone
+            # the slots freed cleared (those past the old count are clear already), so the
+            # slots are a function of the history alone
+            for u in range(h, self.hist_n[p]):
                 self.hist_pid[p, u] = -1
                 self.hist_dt[p, u] = ti.Vector([0.0, 0.0, 0.0])
+            self.hist_n[p] = h
 
     def adapt_margin(self):
         """Choose the list margin for the coming build from how long the last lists lasted.
@@ -1139,8 +1147,9 @@ class DEM:
         S = st["hist_pid"].shape[1]
         if S != self.slots:
             raise ValueError(f"checkpoint has {S} history slots, this model {self.slots}")
-        self.hist_pid.from_numpy(padded(st["hist_pid"], -1))
-        self.hist_dt.from_numpy(padded(st["hist_dt"]))
+        free = np.arange(S)[None, :] >= np.asarray(st["hist_n"])[:, None]  # (n, S): slots not in use
+        self.hist_pid.from_numpy(padded(np.where(free, -1, st["hist_pid"]).astype(np.int32), -1))
+        self.hist_dt.from_numpy(padded(np.where(free[:, :, None], 0.0, st["hist_dt"])))
         pid = np.asarray(st["pid"])
         wall_dt = st["wall_dt"][pid]  # by pid in the checkpoint, by memory index here
         self.wall_dt.from_numpy(padded(wall_dt))
