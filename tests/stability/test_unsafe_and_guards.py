@@ -60,3 +60,22 @@ def test_unsafe_run_is_stopped_by_the_energy_guard():
     assert m.step_index < sc.derived["end_steps"]
     st = m.dem.arrays()
     assert np.all(np.isfinite(st["position"]))  # caught before any NaN
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_nan_or_inf_in_a_bead_stops_the_run_naming_it(bad):
+    """The NaN/inf guard (DEM.check_state) tests each component's bits (ti.math.isnan, isinf), so no
+    fast-math compilation can fold it away: one bad velocity component of one bead stops the run with
+    that bead's id; the clean state before passes."""
+    safe = dict(BED, time=dict(end=0.05))  # the default step, t_c/20
+    m = started_model(load_scene(text=toml_text.dumps(safe), name="guard"))
+    sim = Simulation(m, writer=None, quiet=True)
+    sim.guard()
+    d = m.dem
+    pid = d.pid.to_numpy()[:d.n[None]]
+    i = int(np.nonzero(pid == 7)[0][0])
+    v = d.v.to_numpy()
+    v[i, 1] = bad
+    d.v.from_numpy(v)
+    with pytest.raises(RunFailure, match=r"NaN or inf in the bead state: bead 7 at x = "):
+        sim.guard()

@@ -76,10 +76,12 @@ REDUCE_BLOCK = 1024
 
 @ti.func
 def finite3(a):
-    """True when all three components are finite (NaN fails a == a)."""
+    """True when all three components are finite. NaN and inf are tested on the bits
+    (ti.math.isnan, isinf): a fast-math compilation (the GPU's) may assume x == x and fold
+    the usual NaN test away."""
     ok = True
     for k in ti.static(range(3)):
-        if not (a[k] == a[k]) or ti.abs(a[k]) > 1e300:
+        if ti.math.isnan(a[k]) or ti.math.isinf(a[k]):
             ok = False
     return ok
 
