@@ -461,10 +461,9 @@ class DEM:
                         fi += F
                         ti_ += (-ri * nrm).cross(f_t)
                         t_j = (rj * nrm).cross(-f_t)
-                        r = self.rpos[e]
-                        if r >= 0:
-                            self.inbox[r] = ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]])
-                            self.inbox_stamp[r] = stamp
+                        r = self.rpos[e]  # (every packed entry has its place: rev holds them all)
+                        self.inbox[r] = ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]])
+                        self.inbox_stamp[r] = stamp
                         # a pair's overlap counts for both beads; the owner's pid is the smaller
                         worst = ti.max(worst, delta / (2.0 * ti.min(ri, rj)))
                 if held:  # the contact ended
@@ -474,7 +473,7 @@ class DEM:
             # box walls: plane at 0 (normal +e) or at L (normal -e); most beads are far from all
             # (a bead far from all walls only clears the wall history it may still hold)
             near_wall = ti.min(xi.min(), (box - xi).min()) < ri + skin and ri > 0.0  # (not a bead taken out)
-            held = self.wall_mask[i]  # bit wl: wall_dt[i, wl] may be nonzero
+            wall_held = self.wall_mask[i]  # bit wl: wall_dt[i, wl] may be nonzero
             if near_wall:
                 s_w = ti.rsqrt(inv_mi)  # sqrt(m)
                 weta_n, weta_t = weta_n0 * s_w, weta_t0 * s_w
@@ -489,7 +488,7 @@ class DEM:
                     bit = 1 << wl
                     if self.wall_on[wl] and delta > -skin:
                         d_old = ti.Vector([0.0, 0.0, 0.0])
-                        if held & bit:
+                        if wall_held & bit:
                             d_old = self.wall_dt[i, wl]
                         v_half = vi + nrm.cross(ri * wi)
                         v_rel = vpi + nrm.cross(ri * wpi)
@@ -501,10 +500,10 @@ class DEM:
                             fi += f_n * nrm + f_t
                             ti_ += (-ri * nrm).cross(f_t)
                             worst = ti.max(worst, delta / (2.0 * ri))
-                    if (held & bit) and not (wmask & bit):  # the contact ended
+                    if (wall_held & bit) and not (wmask & bit):  # the contact ended
                         self.wall_dt[i, wl] = ti.Vector([0.0, 0.0, 0.0])
                 self.wall_mask[i] = wmask
-            elif held != 0:
+            elif wall_held != 0:
                 for wl in range(6):
                     self.wall_dt[i, wl] = ti.Vector([0.0, 0.0, 0.0])
                 self.wall_mask[i] = 0
@@ -778,7 +777,6 @@ class DEM:
                     self.pair_owner[e] = i
                     self.pair_dt[e] = d_old
                     self.pair_sm[e] = ti.rsqrt(self.inv_mass[i] + self.inv_mass[j])
-                    self.rpos[e] = -1  # until placed
                     ti.atomic_add(self.rev_n[j], 1)
         self._exclusive_scan(self.rev_n, self.rev_start, self.bead_block, n)
         for i in range(n):
@@ -978,7 +976,7 @@ class DEM:
         from every bead and wall), in pid order of leaving (serial: deterministic). A bead
         outside through a wall face is left as it is (the escape guard then stops the run).
         Reads x, radius, wall_on, box; writes x, v, w, vp, wp, f, t, mass, radius, inv_mass,
-        inv_inertia, hist_n, pair_dt, wall_dt, wall_mask (and f_ext), n_escaped."""
+        inv_inertia, hist_n, hist_pid, hist_dt, pair_dt, wall_dt, wall_mask (and f_ext), n_escaped."""
         box = self.box[None]
         ti.loop_config(serialize=True)
         for i in range(self.n[None]):
@@ -1011,7 +1009,11 @@ class DEM:
                 self.radius[i] = 0.0
                 self.inv_mass[i] = 0.0
                 self.inv_inertia[i] = 0.0
-                self.hist_n[self.pid[i]] = 0
+                p = self.pid[i]
+                for u in range(self.hist_n[p]):  # its history gone from the slots and the lists
+                    self.hist_pid[p, u] = -1
+                    self.hist_dt[p, u] = z
+                self.hist_n[p] = 0
                 for e in range(self.own_start[i], ti.min(self.own_start[i + 1], self.pair_capacity)):
                     self.pair_dt[e] = z
                 for wl in range(6):
