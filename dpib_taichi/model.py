@@ -113,9 +113,8 @@ class Model:
 
     def step(self):
         moves = not self.fixed or self.body is not None  # a fixed bed alone never moves: no DEM work
-        if moves and self.reorder_steps and self.step_index % self.reorder_steps == 0 and self.step_index > 0:
-            self.dem.bin()  # the permutation from the current positions only: the same after a resume
-            self.dem.reorder()
+        if moves:
+            self._reorder_if_due()
         if self.gas is not None and self.step_index % self.n_sub == 0:
             self.flow_step()
         if moves:
@@ -131,15 +130,20 @@ class Model:
                 self.step()
             return
         end = self.step_index + k
+        r = self.reorder_steps
         while self.step_index < end:
             s = self.step_index
-            r = self.reorder_steps
-            if r and s % r == 0 and s > 0:
-                self.dem.bin()
-                self.dem.reorder()
+            self._reorder_if_due()
             stop = min(end, (s // r + 1) * r) if r else end
             self.dem.advance(self.dt, stop - s)
             self.step_index = stop
+
+    def _reorder_if_due(self):
+        """At a step start that is a multiple of reorder_steps (not the first), beads into cell order."""
+        s, r = self.step_index, self.reorder_steps
+        if r and s % r == 0 and s > 0:
+            self.dem.bin()  # the permutation from the current positions only: the same after a resume
+            self.dem.reorder()
 
     @property
     def time(self) -> float:
