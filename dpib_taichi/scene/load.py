@@ -545,9 +545,9 @@ def read_beads(path: str, base: str | None = None) -> Beads:
                      np.asarray(g["angular_velocity"]), np.asarray(g["radius"]))
 
 
-# DEM throughput measured on the 2-core CI machine (benchmarks/dem_throughput.py, 32768 beads,
-# benchmarks/RESULTS.md): the basis of `dpib check`'s run-time estimate
-MEASURED_THROUGHPUT = 2.3e6
+# DEM throughput measured on a 2-core machine like CI's (benchmarks/dem_throughput.py, 32768 beads,
+# benchmarks/RESULTS.md, 2026-12-13: 8.5e6 at e863534): the basis of `dpib check`'s run-time estimate
+MEASURED_THROUGHPUT = 8.5e6
 
 
 def _hours(seconds: float) -> str:
