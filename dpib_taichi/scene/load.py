@@ -545,9 +545,12 @@ def read_beads(path: str, base: str | None = None) -> Beads:
                      np.asarray(g["angular_velocity"]), np.asarray(g["radius"]))
 
 
-# DEM throughput measured on a 2-core machine like CI's (benchmarks/dem_throughput.py, 32768 beads,
-# benchmarks/RESULTS.md, 2026-12-13: 8.5e6 at e863534): the basis of `dpib check`'s run-time estimate
+# throughput measured on a 2-core machine like CI's (benchmarks/RESULTS.md, "DEM throughput",
+# 2026-12-13), the basis of `dpib check`'s run-time estimate: DEM only (dem_throughput.py, 32768
+# beads: 8.5e6 particle-steps/s at e863534); a coupled step with gas (and intruder), the crater
+# (scenes/crater.toml, 47,296 beads, 18.2-18.7 ms a step at 00f8445: 2.6e6)
 MEASURED_THROUGHPUT = 8.5e6
+MEASURED_COUPLED_THROUGHPUT = 2.6e6
 
 
 def _hours(seconds: float) -> str:
@@ -562,6 +565,8 @@ def describe(scene: Scene) -> str:
     """The derived quantities, one per line, as `dpib check` prints them."""
     dd = scene.derived
     lpp, lpw = dd["law_pp"], dd["law_pw"]
+    coupled = scene.has("fluid")
+    rate = MEASURED_COUPLED_THROUGHPUT if coupled else MEASURED_THROUGHPUT
     lines = [
         f"scene            {scene.name}",
         f"beads            {dd['n_beads']}  (d = {dd['d_mean']:.4g} m, range {dd['d_min']:.4g} .. {dd['d_max']:.4g} m)",
@@ -577,9 +582,9 @@ def describe(scene: Scene) -> str:
         + (f"; periodic {', '.join(scene.data['domain']['periodic'])}" if scene.data["domain"]["periodic"] else ""),
         f"neighbour cells  {dd['cells'][0]} x {dd['cells'][1]} x {dd['cells'][2]}",
         f"memory estimate  {dd['memory_bytes'] / 2**20:.3g} MiB ({dd['memory_bytes']} bytes)",
-        f"run-time est.    {_hours(dd['n_beads'] * dd['end_steps'] / MEASURED_THROUGHPUT):s} of DEM stepping on 2 CPU "
-        f"cores at the measured {MEASURED_THROUGHPUT:.2g} particle-steps/s (benchmarks/RESULTS.md; gas, "
-        "intruder and rendering add to it; GPU throughput not measured yet)",
+        f"run-time est.    {_hours(dd['n_beads'] * dd['end_steps'] / rate):s} of stepping on 2 CPU cores at the "
+        f"measured {rate:.2g} particle-steps/s of {'a coupled crater step' if coupled else 'the DEM alone'} "
+        "(benchmarks/RESULTS.md; rendering adds to it; GPU throughput not measured yet)",
     ]
     if scene.has("intruder"):
         i = scene.data["intruder"]
