@@ -865,19 +865,12 @@ class DEM:
             self.margin[None] = m
 
     def step(self, dt: float):
-        """One DEM step (after the first force evaluation).
-
-        The lists are rebuilt when kick_drift flags a bead that moved too far for them
-        (one integer read back per step).
-        """
+        """One DEM step (after the first force evaluation)."""
         body = self.body
         self.kick_drift(dt)
         if body is not None:
             body.kick_drift(dt)
-        if self.rebuild[None]:
-            self.adapt_margin()
-            self.rebuild_lists()
-        self.since_build += 1
+        self._lists_for_step()
         self.forces(dt, 1)  # with the beads' second half kick
         if body is not None:
             self.intruder_contacts(dt)
@@ -896,11 +889,16 @@ class DEM:
             return
         self.kick_drift(dt)
         for s in range(k):
-            if self.rebuild[None]:
-                self.adapt_margin()
-                self.rebuild_lists()
-            self.since_build += 1
+            self._lists_for_step()
             self.forces(dt, 2 if s < k - 1 else 1)
+
+    def _lists_for_step(self):
+        """After the drift: the lists rebuilt when kick_drift flagged a bead that moved too far
+        for them (one integer read back per step)."""
+        if self.rebuild[None]:
+            self.adapt_margin()
+            self.rebuild_lists()
+        self.since_build += 1
 
     @ti.kernel
     def predict_static(self):
