@@ -324,6 +324,12 @@ class DEM:
         return ti.max(ti.min(c, g - 1), 0)
 
     @ti.func
+    def own_entries(self, i):
+        """Bead i's packed own list: the entries e in [a, b) (capped at the pair store's size,
+        so a store that overflowed at the build is never read past its end)."""
+        return self.own_start[i], ti.min(self.own_start[i + 1], self.pair_capacity)
+
+    @ti.func
     def _exclusive_scan(self, count: ti.template(), start: ti.template(), block: ti.template(), m):
         """start[c] = count[0] + ... + count[c - 1] for c <= m (start[m]: the total). Block sums of
         SCAN_BLOCK entries in parallel, the block totals serially (few), then each block.
@@ -420,7 +426,8 @@ class DEM:
             ti_ = ti.Vector([0.0, 0.0, 0.0])
             touching = 0
             worst = 0.0
-            for e in range(self.own_start[i], ti.min(self.own_start[i + 1], P)):
+            e0, e1 = self.own_entries(i)
+            for e in range(e0, e1):
                 d_old = self.pair_dt[e]
                 held = d_old.dot(d_old) > 0.0
                 j = self.pair_j[e]
@@ -780,7 +787,8 @@ class DEM:
                     ti.atomic_add(self.rev_n[j], 1)
         self._exclusive_scan(self.rev_n, self.rev_start, self.bead_block, n)
         for i in range(n):
-            for e in range(self.own_start[i], ti.min(self.own_start[i + 1], P)):
+            e0, e1 = self.own_entries(i)
+            for e in range(e0, e1):
                 j = self.pair_j[e]
                 r = self.rev_start[j] + ti.atomic_add(self.rev_fill[j], 1)  # order varies; sorted below
                 self.rev[r] = e
@@ -824,11 +832,11 @@ class DEM:
         A zero displacement is no history (the law treats both alike).
         Reads own_start, pair_j, pair_dt, pid; writes hist_n, hist_pid, hist_dt, flags."""
         S = ti.static(self.slots)
-        P = ti.static(self.pair_capacity)
         for i in range(self.n[None]):
             p = self.pid[i]
             h = 0
-            for e in range(self.own_start[i], ti.min(self.own_start[i + 1], P)):
+            e0, e1 = self.own_entries(i)
+            for e in range(e0, e1):
                 d_t = self.pair_dt[e]
                 if d_t.dot(d_t) > 0.0:
                     if h < S:
@@ -1012,7 +1020,8 @@ class DEM:
                     self.hist_pid[p, u] = -1
                     self.hist_dt[p, u] = z
                 self.hist_n[p] = 0
-                for e in range(self.own_start[i], ti.min(self.own_start[i + 1], self.pair_capacity)):
+                e0, e1 = self.own_entries(i)
+                for e in range(e0, e1):
                     self.pair_dt[e] = z
                 for wl in range(6):
                     self.wall_dt[i, wl] = z
@@ -1065,7 +1074,8 @@ class DEM:
                 self.sums[4 + a] += mi * vi[a]
             ti.atomic_max(self.sums[7], vi.norm())
             e = 0.0
-            for a in range(self.own_start[i], ti.min(self.own_start[i + 1], self.pair_capacity)):
+            e0, e1 = self.own_entries(i)
+            for a in range(e0, e1):
                 j = self.pair_j[a]
                 d = self.nearest_image(xi - self.x[j])
                 rsum = ri + self.radius[j]
