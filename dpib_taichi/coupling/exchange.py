@@ -72,8 +72,8 @@ Boundary faces carry no drag (the fold above): the exchange is exact against the
 unknowns, in a closed box and through an inflow plate alike.
 
 Determinism: the scatters (voidage, spread) use float atomic adds, so the last bits of eps,
-beta and bv depend on the thread count and scheduling (DESIGN determinism policy: written
-down here). A deterministic gather over a cell-sorted bead list is possible later.
+beta and bv depend on the thread count and scheduling (README, Model and numerics,
+says so). A deterministic gather over a cell-sorted bead list is possible later.
 Per-bead fields here are indexed by DEM memory index and are not permuted by DEM.reorder
 (f_ext is): reorder only outside the span couple ... drag_frozen, and recompute (couple)
 before reading u_p, beta_p, f_drag, f_press after a reorder.

@@ -23,7 +23,7 @@ the law evaluated once per pair), walls and the rest, and leaves the partner's
 share of each own contact (-F and the partner's torque) in the partner's inbox;
 then each bead adds its inbox in owner-pid order. So each bead's sum has a
 fixed order: the same bits for any thread count, memory order or margin
-(DESIGN determinism policy), without float atomics, and F_j = -F_i exactly.
+(README, Model and numerics), without float atomics, and F_j = -F_i exactly.
 Float atomics are used only for diagnostics (maximum overlap, energy sums).
 
 Contact history: the owner's list entry of a pair holds its tangential displacement d_t
