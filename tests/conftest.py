@@ -1,8 +1,10 @@
-"""Shared test set-up: one Taichi initialisation per test session (CPU, f64).
+"""Shared test set-up: one Taichi initialisation per test process (CPU, f64).
 
-Tests that need another precision or arch run in a subprocess. Compile time
-dominates on CI, so modules build their Taichi objects once (module-scoped
-fixtures) and reuse them across tests.
+The suite runs in two pytest-xdist workers (pyproject.toml: -n 2 --dist loadfile), each
+a process of its own with its own Taichi; a test file runs whole in one worker. Tests
+that need another precision or arch run in a subprocess. Compile time counts on CI, so
+modules build their Taichi objects once (module-scoped fixtures) and reuse them across
+tests.
 """
 import os
 
