@@ -10,11 +10,11 @@ Tolerances on the order come from what each method promises (its docstring and v
 test), not from the measured values; each test names its reference and its tolerance.
 Measured (2-core CPU, f64): binary collision e_n 1.91 / 1.94, t_c 2.01 / 2.00 (bead-bead /
 bead-wall); Poisson 2.01 (max), 2.03 (RMS); channel 2.00; Ergun -0.80% / -2.17% (layer mean,
-3 / 2 mm), -3.25% / -2.22% (core); IB drag at Re = 50 +12.9% / +8.9% (D/h 4 / 5). Time: about
-20 s with Taichi's offline cache warm, 87 s from a cold cache on the shared 2-core machine (46 s
-of CPU; most of it compiling the five gas grids, which no two solver objects share), plus about
-40 s for the IB drag case (two marches of 8 D/U, 31 s of them marching). The full-mode-only
-cases (ten_cate, crater) are skipped in quick mode.
+3 / 2 mm), -3.25% / -2.22% (core); IB drag at Re = 50 +12.9% / +8.9% (D/h 4 / 5). Time (the f64
+cases, IB drag included, 2026-12-17 on a 2-core machine): 181 s with Taichi's offline cache warm,
+190 s from a cold one (it is stepping, not compiling; the 20 s warm and 87 s cold written here
+before no longer hold). The full-mode-only cases (ten_cate, crater) are
+skipped in quick mode.
 """
 import importlib.util
 import math
