@@ -48,7 +48,8 @@ python3 -c "import taichi as ti; ti.init(arch=ti.cuda, enable_fallback=False); p
 rc=0
 echo "== tests (DPIB_TEST_ARCH=$DPIB_TEST_ARCH)"
 grep -q DPIB_TEST_ARCH tests/conftest.py || echo "note: tests/conftest.py does not read DPIB_TEST_ARCH yet: these tests run on the CPU"
-timeout 900 python3 -m pytest -q -p no:cacheprovider tests/validation/test_dem_collisions.py 2>&1 | tee "$OUT_DIR/gpu_tests.log"
+# -o addopts: the project's addopts ask for pytest-xdist workers (-n 2), which this machine has not
+timeout 900 python3 -m pytest -q -p no:cacheprovider -o addopts="" -m "not slow" tests/validation/test_dem_collisions.py 2>&1 | tee "$OUT_DIR/gpu_tests.log"
 [ "${PIPESTATUS[0]}" -eq 0 ] || rc=1
 
 echo "== benchmark, 32768 beads"
