@@ -1,0 +1,181 @@
+"""Where the DEM step's time goes: altered copies of the force kernel, timed side by side.
+
+    python benchmarks/dem_variants.py [--mode advance|forces] [--threads 2] [--blocks 12]
+                                      [--precision f64|f32] base lammpslike ...
+
+Each named variant is a copy of the package (dpib_taichi -> dpib_<name>, under
+benchmarks/.cache/variants/) whose physics/dem/solver.py has had the edits below
+applied (each edit must match the source exactly once, so a solver that has
+changed since stops here with the edit's name). All variants are built in one
+process on the benchmark bed of dem_throughput.py (32,768 beads; its cache
+must exist: run dem_throughput.py once), and timed in interleaved blocks so that
+the machine's drift between minutes falls on all of them alike; min and median
+of the blocks are printed with their ratios to the first variant.
+
+  --mode forces: 20 calls of forces(dt, 0) per block on a fixed state (no kick:
+      the beads do not move, the pair loop sees the same contacts every call);
+  --mode advance: Model.advance(100) per block (the fused stepping of dpib run).
+
+Variants (not physics: ceilings and costs of parts; only `base` is the code):
+  base        the solver as it is
+  nolaw       the contact law replaced by a trivial expression of its inputs
+  noinbox     no partner share written (the partner's torque folded into the owner's)
+  nowall      no bead-wall contacts
+  walkonly    the list walk, distance and window tests, walls and pass 2; no pair
+              in the near branch
+  lammpslike  gran/hooke/history's arithmetic in our structure: dashpots at the
+              half-step velocity (no vp, wp of the partner), no contact window (a
+              pair touches when it overlaps), and the partner's share added straight
+              into a per-bead buffer without atomics (a race between the threads:
+              a ceiling, not a correct code), read once per bead in pass 2
+  entryaos    the list entry's fields (pair_dt, pair_sm, pair_j, rpos) in one struct
+"""
+import argparse
+import importlib
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+PKG = os.path.join(ROOT, "dpib_taichi")
+OUT = os.path.join(HERE, ".cache", "variants")
+
+EDITS = {
+    "nolaw": [(
+        """                    f_n, f_t, d_c, phi = spring_dashpot(
+                        delta, nrm, v_half, v_rel, d_old, k_n, k_t, eta_n, eta_t, mu, dt)
+""", """                    f_n, f_t, d_c, phi = delta * k_n, v_half, v_rel + d_old, 1.0
+""")],
+    "noinbox": [(
+        """                        self.inbox[r] = ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]])
+                        self.inbox_stamp[r] = stamp
+""", """                        ti_ += t_j * r
+""")],
+    "nowall": [("            if near_wall:\n", "            if near_wall and dt < 0.0:\n")],
+    "walkonly": [("                if near:\n                    inv_dist",
+                  "                if near and dt < 0.0:\n                    inv_dist")],
+    "lammpslike": [
+        ("                    v_rel = vpi - self.vp[j] + nrm.cross(ri * wpi + rj * self.wp[j])\n",
+         "                    v_rel = v_half\n"),
+        ("                reach = rsum + skin\n", "                reach = rsum\n"),
+        ("""                        self.inbox[r] = ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]])
+                        self.inbox_stamp[r] = stamp
+""", """                        self.inbox[j] = self.inbox[j] + ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]])
+"""),
+        ("""            for a in range(a0, ti.min(a0 + self.rev_n[i], P)):
+                if self.inbox_stamp[a] == stamp:
+                    c = self.inbox[a]
+                    fi += ti.Vector([c[0], c[1], c[2]])
+                    ti_ += ti.Vector([c[3], c[4], c[5]])
+""", """            if a0 >= 0:
+                c = self.inbox[i]
+                fi += ti.Vector([c[0], c[1], c[2]])
+                ti_ += ti.Vector([c[3], c[4], c[5]])
+                self.inbox[i] = ti.Vector([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+""")],
+    "entryaos": [(
+        """        self.pair_j = ti.field(ti.i32, P)
+        self.pair_owner = ti.field(ti.i32, P)
+        self.rpos = ti.field(ti.i32, P)
+        self.pair_dt = v3(P)
+        self.pair_sm = ti.field(float, P)  # sqrt(m_eff) of the pair
+""", """        self.pair_j = ti.field(ti.i32)
+        self.pair_owner = ti.field(ti.i32, P)
+        self.rpos = ti.field(ti.i32)
+        self.pair_dt = vs()
+        self.pair_sm = ti.field(float)
+        ti.root.dense(ti.i, P).place(self.pair_dt, self.pair_sm, self.pair_j, self.rpos)
+""")],
+    "base": [],
+}
+
+
+def make_variant(name):
+    """Copy the package to OUT/dpib_<name> and apply the variant's edits; exits on a mismatch."""
+    dst = os.path.join(OUT, f"dpib_{name}")
+    shutil.rmtree(dst, ignore_errors=True)
+    shutil.copytree(PKG, dst, ignore=shutil.ignore_patterns("__pycache__"))
+    path = os.path.join(dst, "physics", "dem", "solver.py")
+    src = open(path).read()
+    for k, (old, new) in enumerate(EDITS[name]):
+        if src.count(old) != 1:
+            raise SystemExit(f"variant {name!r}: edit {k + 1} matches the solver {src.count(old)} times "
+                             f"(the solver has changed since this script was written; update EDITS)")
+        src = src.replace(old, new)
+    open(path, "w").write(src)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("variants", nargs="+", choices=sorted(EDITS))
+    ap.add_argument("--mode", default="advance", choices=("advance", "forces"))
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--blocks", type=int, default=12)
+    ap.add_argument("--precision", default="f64", choices=("f64", "f32"))
+    a = ap.parse_args(argv)
+    bed = os.path.join(HERE, ".cache", "bed_32768_20mm_v1.npz")
+    if not os.path.exists(bed):
+        raise SystemExit(f"no benchmark bed at {bed}: run python benchmarks/dem_throughput.py once (it builds the bed)")
+    for name in a.variants:
+        make_variant(name)
+    sys.path.insert(0, OUT)
+    sys.path.insert(0, HERE)
+    import taichi as ti
+    backend = importlib.import_module(f"dpib_{a.variants[0]}.backend")
+    backend.init("cpu", a.precision, a.threads)
+    for name in a.variants[1:]:  # one Taichi runtime for all copies
+        importlib.import_module(f"dpib_{name}.backend")._state.update(backend._state)
+    import dem_throughput as B
+    st = dict(np.load(bed))
+    n = st["diameter"].shape[0]
+    box = [float(v) for v in st["box"]]
+    models = []
+    for name in a.variants:
+        Model = importlib.import_module(f"dpib_{name}.model").Model
+        DEM = importlib.import_module(f"dpib_{name}.physics.dem.solver").DEM
+        toml_text = importlib.import_module(f"dpib_{name}.scene.toml_text")
+        load_scene = importlib.import_module(f"dpib_{name}.scene.load").load_scene
+        scene = load_scene(text=toml_text.dumps(B.scene_dict(box)), place=False)
+        m = Model(scene, DEM(n, int(np.prod(scene.derived["cells"])), scene.data["contact"]["slots"]))
+        m.dem.load(st["position"], st["velocity"], st["angular_velocity"], 0.5 * st["diameter"], density=B.RHO)
+        m.dem.prime(m.dt)
+        m.step_index = 0
+        m.step()
+        if a.mode == "forces":
+            m.dem.forces(m.dt, 0)
+        else:
+            m.advance(20)
+        ti.sync()
+        models.append(m)
+    times = {name: [] for name in a.variants}
+    for _ in range(a.blocks):
+        for name, m in zip(a.variants, models):
+            ti.sync()
+            t0 = time.perf_counter()
+            if a.mode == "forces":
+                k = 20
+                for _ in range(k):
+                    m.dem.forces(m.dt, 0)
+            else:
+                k = 100
+                m.advance(k)
+                m.dem.n[None]
+            ti.sync()
+            times[name].append(1e3 * (time.perf_counter() - t0) / k)
+    print(f"mode {a.mode}, {a.threads} threads, {a.precision}, {a.blocks} blocks each, ms per "
+          f"{'force call' if a.mode == 'forces' else 'step'}:")
+    ref = None
+    for name in a.variants:
+        t = sorted(times[name])
+        mn, md = t[0], t[len(t) // 2]
+        ref = ref or (mn, md)
+        print(f"  {name:11s} min {mn:.3f}  median {md:.3f}   ratio to {a.variants[0]}: min {mn / ref[0]:.3f}, "
+              f"median {md / ref[1]:.3f}")
+
+
+if __name__ == "__main__":
+    main()
