@@ -28,6 +28,10 @@ Variants (not physics: ceilings and costs of parts; only `base` is the code):
               pair touches when it overlaps), and the partner's share added straight
               into a per-bead buffer without atomics (a race between the threads:
               a ceiling, not a correct code), read once per bead in pass 2
+  nowindow    a pair that does not overlap at the window centre never touches (the
+              window test and its read of the partner's predicted velocity skipped)
+  dtnear      the pair's stored tangential displacement read only for a pair in the near
+              branch (an ended contact's is never cleared: a ceiling)
   entryaos    the list entry's fields (pair_dt, pair_sm, pair_j, rpos) in one struct
 """
 import argparse
@@ -89,6 +93,16 @@ EDITS = {
         self.pair_dt = vs()
         self.pair_sm = ti.field(float)
         ti.root.dense(ti.i, P).place(self.pair_dt, self.pair_sm, self.pair_j, self.rpos)
+""")],
+    "nowindow": [("                if near and dist2 >= rsum * rsum:\n",
+                  "                if near and dist2 >= rsum * rsum:\n                    near = False\n                if near and dt < 0.0:\n")],
+    "dtnear": [("""                d_old = self.pair_dt[e]
+                held = d_old.dot(d_old) > 0.0
+""", """                d_old = ti.Vector([0.0, 0.0, 0.0])
+                held = False
+"""), ("""                    s_m = self.pair_sm[e]  # sqrt(m_eff)
+""", """                    s_m = self.pair_sm[e]  # sqrt(m_eff)
+                    d_old = self.pair_dt[e]
 """)],
     "base": [],
 }
