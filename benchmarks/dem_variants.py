@@ -32,6 +32,9 @@ Variants (not physics: ceilings and costs of parts; only `base` is the code):
               window test and its read of the partner's predicted velocity skipped)
   dtnear      the pair's stored tangential displacement read only for a pair in the near
               branch (an ended contact's is never cleared: a ceiling)
+  nopass2     pass 2 adds no partner shares (its loop over the reverse list skipped)
+  hoist       the kernel's constants (law, skin, gravity, box, stamp) read at the top of each
+              bead's iteration instead of before the loop
   entryaos    the list entry's fields (pair_dt, pair_sm, pair_j, rpos) in one struct
 """
 import argparse
@@ -104,18 +107,45 @@ EDITS = {
 """, """                    s_m = self.pair_sm[e]  # sqrt(m_eff)
                     d_old = self.pair_dt[e]
 """)],
+    "nopass2": [("""            for a in range(a0, ti.min(a0 + self.rev_n[i], P)):
+                if self.inbox_stamp[a] == stamp:
+""", """            for a in range(a0, ti.min(a0 + self.rev_n[i], P) * 0):
+                if self.inbox_stamp[a] == stamp:
+""")],
+    "hoist": [("""        for i in range(self.n[None]):  # pass 1
+""", """        for i in range(self.n[None]):  # pass 1
+            stamp = self.stamp[None]
+            grav = self.gravity[None]
+            box = self.box[None]
+            k_n, k_t, c_n, c_t, mu = (self.law[0, 0], self.law[0, 1], self.law[0, 2],
+                                      self.law[0, 3], self.law[0, 4])
+            wk_n, wk_t, wc_n, wc_t, wmu = (self.law[1, 0], self.law[1, 1], self.law[1, 2],
+                                           self.law[1, 3], self.law[1, 4])
+            limit = self.overlap_limit[None]
+            skin = self.skin[None]
+            eta_n0, eta_t0 = damping_coefficients(c_n, c_t, k_n, k_t, 1.0)  # per sqrt(kg)
+            weta_n0, weta_t0 = damping_coefficients(wc_n, wc_t, wk_n, wk_t, 1.0)
+""")],
     "base": [],
 }
 
 
+def package(name):
+    return "dpib_" + name.replace("+", "_")
+
+
 def make_variant(name):
-    """Copy the package to OUT/dpib_<name> and apply the variant's edits; exits on a mismatch."""
-    dst = os.path.join(OUT, f"dpib_{name}")
+    """Copy the package to OUT/dpib_<name> and apply the variant's edits (a+b: both); exits on a mismatch."""
+    parts = name.split("+")
+    bad = [p for p in parts if p not in EDITS]
+    if bad:
+        raise SystemExit(f"unknown variant {bad[0]!r}: choose from {', '.join(sorted(EDITS))}")
+    dst = os.path.join(OUT, package(name))
     shutil.rmtree(dst, ignore_errors=True)
     shutil.copytree(PKG, dst, ignore=shutil.ignore_patterns("__pycache__"))
     path = os.path.join(dst, "physics", "dem", "solver.py")
     src = open(path).read()
-    for k, (old, new) in enumerate(EDITS[name]):
+    for k, (old, new) in enumerate(e for p in parts for e in EDITS[p]):
         if src.count(old) != 1:
             raise SystemExit(f"variant {name!r}: edit {k + 1} matches the solver {src.count(old)} times "
                              f"(the solver has changed since this script was written; update EDITS)")
@@ -125,7 +155,7 @@ def make_variant(name):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("variants", nargs="+", choices=sorted(EDITS))
+    ap.add_argument("variants", nargs="+", help="names from the list above; a+b applies the edits of both")
     ap.add_argument("--mode", default="advance", choices=("advance", "forces"))
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--blocks", type=int, default=12)
@@ -139,20 +169,20 @@ def main(argv=None):
     sys.path.insert(0, OUT)
     sys.path.insert(0, HERE)
     import taichi as ti
-    backend = importlib.import_module(f"dpib_{a.variants[0]}.backend")
+    backend = importlib.import_module(f"{package(a.variants[0])}.backend")
     backend.init("cpu", a.precision, a.threads)
     for name in a.variants[1:]:  # one Taichi runtime for all copies
-        importlib.import_module(f"dpib_{name}.backend")._state.update(backend._state)
+        importlib.import_module(f"{package(name)}.backend")._state.update(backend._state)
     import dem_throughput as B
     st = dict(np.load(bed))
     n = st["diameter"].shape[0]
     box = [float(v) for v in st["box"]]
     models = []
     for name in a.variants:
-        Model = importlib.import_module(f"dpib_{name}.model").Model
-        DEM = importlib.import_module(f"dpib_{name}.physics.dem.solver").DEM
-        toml_text = importlib.import_module(f"dpib_{name}.scene.toml_text")
-        load_scene = importlib.import_module(f"dpib_{name}.scene.load").load_scene
+        Model = importlib.import_module(f"{package(name)}.model").Model
+        DEM = importlib.import_module(f"{package(name)}.physics.dem.solver").DEM
+        toml_text = importlib.import_module(f"{package(name)}.scene.toml_text")
+        load_scene = importlib.import_module(f"{package(name)}.scene.load").load_scene
         scene = load_scene(text=toml_text.dumps(B.scene_dict(box)), place=False)
         m = Model(scene, DEM(n, int(np.prod(scene.derived["cells"])), scene.data["contact"]["slots"]))
         m.dem.load(st["position"], st["velocity"], st["angular_velocity"], 0.5 * st["diameter"], density=B.RHO)
