@@ -35,6 +35,9 @@ Variants (not physics: ceilings and costs of parts; only `base` is the code):
   nopass2     pass 2 adds no partner shares (its loop over the reverse list skipped)
   hoist       the kernel's constants (law, skin, gravity, box, stamp) read at the top of each
               bead's iteration instead of before the loop
+  twophase    each bead's own entries first sifted without a branch (the near or held ones'
+              indices into a local array), then the near ones evaluated as before
+  twophase2   twophase, the sift also dropping the pairs the window's first bound rejects
   entryaos    the list entry's fields (pair_dt, pair_sm, pair_j, rpos) in one struct
 """
 import argparse
@@ -125,6 +128,63 @@ EDITS = {
             skin = self.skin[None]
             eta_n0, eta_t0 = damping_coefficients(c_n, c_t, k_n, k_t, 1.0)  # per sqrt(kg)
             weta_n0, weta_t0 = damping_coefficients(wc_n, wc_t, wk_n, wk_t, 1.0)
+""")],
+    "twophase": [("""            e0, e1 = self.own_entries(i)
+            for e in range(e0, e1):
+                d_old = self.pair_dt[e]
+                held = d_old.dot(d_old) > 0.0
+                j = self.pair_j[e]
+""", """            e0, e1 = self.own_entries(i)
+            cand = ti.Vector([0] * NB)
+            k = 0
+            for e in range(e0, ti.min(e1, e0 + NB)):
+                h0 = self.pair_dt[e]
+                j0 = self.pair_j[e]
+                d0 = self.nearest_image(xi - self.x[j0])
+                reach0 = ri + self.radius[j0] + skin
+                dist20 = d0.dot(d0)
+                cand[k] = e
+                k += ti.cast((dist20 < reach0 * reach0 and dist20 > 0.0) or h0.dot(h0) > 0.0, ti.i32)
+            for u in range(k):
+                e = cand[u]
+                d_old = self.pair_dt[e]
+                held = d_old.dot(d_old) > 0.0
+                j = self.pair_j[e]
+"""), ("""        S = ti.static(self.slots)
+        P = ti.static(self.pair_capacity)
+""", """        S = ti.static(self.slots)
+        P = ti.static(self.pair_capacity)
+        NB = ti.static(self.max_neighbours)
+""")],
+    "twophase2": [("""            e0, e1 = self.own_entries(i)
+            for e in range(e0, e1):
+                d_old = self.pair_dt[e]
+                held = d_old.dot(d_old) > 0.0
+                j = self.pair_j[e]
+""", """            e0, e1 = self.own_entries(i)
+            cand = ti.Vector([0] * NB)
+            k = 0
+            for e in range(e0, ti.min(e1, e0 + NB)):
+                h0 = self.pair_dt[e]
+                j0 = self.pair_j[e]
+                d0 = self.nearest_image(xi - self.x[j0])
+                rsum0 = ri + self.radius[j0]
+                reach0 = rsum0 + skin
+                dist20 = d0.dot(d0)
+                dvp0 = vpi - self.vp[j0]
+                bound0 = (dist20 - rsum0 * rsum0) / (reach0 * dt + 1e-300)
+                cand[k] = e
+                k += ti.cast((dist20 < reach0 * reach0 and dist20 > 0.0 and (dist20 < rsum0 * rsum0 or dvp0.dot(dvp0) >= bound0 * bound0)) or h0.dot(h0) > 0.0, ti.i32)
+            for u in range(k):
+                e = cand[u]
+                d_old = self.pair_dt[e]
+                held = d_old.dot(d_old) > 0.0
+                j = self.pair_j[e]
+"""), ("""        S = ti.static(self.slots)
+        P = ti.static(self.pair_capacity)
+""", """        S = ti.static(self.slots)
+        P = ti.static(self.pair_capacity)
+        NB = ti.static(self.max_neighbours)
 """)],
     "base": [],
 }
