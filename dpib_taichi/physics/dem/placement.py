@@ -14,7 +14,9 @@ million in its 12 cm box): the sites of a simple-cubic grid of spacing a with an
 sum, i.e. a face-centred-cubic lattice with nearest neighbours a sqrt 2 = FCC_NN d_max apart
 (along face diagonals), filled layer by layer (layers a apart), jittered by at most
 (FCC_NN - 1) d_max / (2 sqrt 2) per axis, which keeps every pair apart (a pair's approach
-along a face diagonal is at most 2 sqrt 2 times the per-axis jitter). Sites per unit volume:
+along a face diagonal is at most 2 sqrt 2 times the per-axis jitter); the lowest layer and the
+outer sites sit d_max/2 plus that jitter off the floor and the side faces, and lattice_height
+leaves the same above the top layer, so no bead touches a face either. Sites per unit volume:
 1/(2 a^3) = 1.06 / (1.05 d_max)^3.
 """
 from __future__ import annotations
@@ -59,10 +61,16 @@ def lattice_shape(size, d_max: float, walls) -> tuple[int, int, float]:
     return nx, ny, s
 
 
+def _fcc_jitter(d_max: float) -> float:
+    """Largest jitter per axis of an FCC site: (FCC_NN - 1) d_max / (2 sqrt 2) (module docstring)."""
+    return (FCC_NN - 1.0) * d_max / (2.0 * math.sqrt(2.0))
+
+
 def _fcc_sites(size, d_max: float):
-    """(a, x0, y0, mx, my): spacing and the first site of the FCC grid; mx, my sites along x, y."""
+    """(a, x0, y0, mx, my): spacing and the first site of the FCC grid; mx, my sites along x, y.
+    The outer sites keep d_max/2 plus the jitter off the side faces."""
     a = FCC_NN * d_max / math.sqrt(2.0)
-    margin = 0.5 * PITCH * d_max
+    margin = 0.5 * d_max + _fcc_jitter(d_max)
     mx = int(math.floor((size[0] - 2.0 * margin) / a)) + 1
     my = int(math.floor((size[1] - 2.0 * margin) / a)) + 1
     x0 = 0.5 * (size[0] - (mx - 1) * a)
@@ -85,7 +93,7 @@ def lattice_height(n: int, size, d_max: float, walls, lattice: str = "cubic") ->
             return math.inf
         per2 = len(_fcc_layer(0, mx, my)) + len(_fcc_layer(1, mx, my))  # two layers
         layers = 2 * (n // per2) + (0 if n % per2 == 0 else (1 if n % per2 <= len(_fcc_layer(0, mx, my)) else 2))
-        return (layers - 1) * a + PITCH * d_max
+        return (layers - 1) * a + d_max + 2.0 * _fcc_jitter(d_max)
     nx, ny, s = lattice_shape(size, d_max, walls)
     if nx < 1 or ny < 1:
         return math.inf
@@ -99,14 +107,14 @@ def lattice_fill(n: int, size, d: np.ndarray, rng: np.random.Generator, walls,
     d_max = float(d.max())
     if lattice == "fcc":
         a, x0, y0, mx, my = _fcc_sites(size, d_max)
+        amp = _fcc_jitter(d_max)
         out, k = [], 0
         while sum(len(o) for o in out) < n:
             ij = _fcc_layer(k, mx, my)
             out.append(np.column_stack([x0 + ij[:, 0] * a, y0 + ij[:, 1] * a,
-                                        np.full(len(ij), 0.5 * PITCH * d_max + k * a)]))
+                                        np.full(len(ij), 0.5 * d_max + amp + k * a)]))
             k += 1
         pos = np.concatenate(out)[:n]
-        amp = (FCC_NN - 1.0) * d_max / (2.0 * math.sqrt(2.0))
         return pos + rng.uniform(-amp, amp, size=pos.shape)
     nx, ny, s = lattice_shape(size, d_max, walls)
     # centre the lattice in x, y so the margins to both side faces are equal
