@@ -123,6 +123,10 @@ def main(argv=None) -> int:
     except RunFailure as exc:
         print(f"\nrun failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except KeyboardInterrupt:  # Ctrl-C before stepping began (loading, compiling, preparing a bed)
+        print("\ninterrupted before stepping began: no new output; an earlier run.h5 there is left as "
+              "it was (with --resume: cut back to its checkpoint, resumable as before)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 
@@ -217,11 +221,8 @@ def cmd_run(args) -> int:
         writer = RunWriter(path, create=False)
         sim = Simulation(model, writer, quiet=args.quiet, hooks=hooks)
         sim.prior_wall = float(attrs.get("wall_seconds", 0.0))
-        writer.flush(None, dict(scene=scene.text, status="running"))
         fresh = False
-    else:
-        if os.path.exists(path):
-            os.remove(path)
+    else:  # (an old run.h5 under --force is replaced at the first flush, not before)
         os.makedirs(out, exist_ok=True)
         attrs = dict(scene=scene.text, version=__version__, taichi_version=".".join(map(str, ti.__version__)),
                      arch=arch, precision=scene.data["time"]["precision"],
@@ -234,6 +235,8 @@ def cmd_run(args) -> int:
         model.start()
         sim = Simulation(model, writer, quiet=args.quiet, hooks=hooks)
         fresh = True
+    if not fresh:  # the resumed scene's text (time.end may have changed), as late as can be
+        writer.flush(None, dict(scene=scene.text, status="running"))
     status = sim.run(fresh=fresh)
     if status == "interrupted":
         return EXIT_INTERRUPTED

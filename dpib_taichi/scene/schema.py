@@ -85,6 +85,11 @@ SCHEMA: dict[str, Any] = {
         "periodic": Key("axes", [], None, "side axes that wrap around (x, y): a bead or the gas leaving "
                         "through one face re-enters through the opposite one"),
         "gravity": Key("vec3", [0.0, 0.0, -9.81], None, "gravity, m/s^2"),
+        "on_escape": Key("choice", "stop", None,
+                         "a bead leaving through a face that is not a wall (an open top): stop the run "
+                         "with a failure, or remove the bead from the run (ejecta of an impact; counted "
+                         "in /series/escaped); through a wall face it is always a failure",
+                         ("stop", "remove")),
     },
     "particles": {
         "diameter": Key("float", None, positive, "mean bead diameter, m"),

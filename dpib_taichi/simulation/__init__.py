@@ -4,7 +4,8 @@ Schedules are counted in DEM steps: every interval of the scene (series,
 snapshot, checkpoint) is rounded to a whole number of steps, and the times
 written are exact multiples of dt. Guards run every ``GUARD_STEPS`` steps and
 before every output: NaN/inf, overlap beyond the scene limit, a bead
-outside the box, contact-history overflow. A failing guard stops the run
+outside the box (through an open face with ``domain.on_escape = "remove"``:
+taken out of the run instead), contact-history overflow. A failing guard stops the run
 with what, which bead, step and time, sets ``status = "failed: ..."`` and
 keeps the last good checkpoint (a checkpoint is written only after the
 guards pass). SIGINT stops at the next guard point with a checkpoint and
@@ -111,7 +112,8 @@ class Simulation:
         dem = self.model.dem
         dem.check_state()
         flags = dem.read_flags()
-        if flags[F_ESCAPE] != BIG:  # ejecta over an open face leave the run; through a wall is a failure
+        remove = self.model.scene.data["domain"]["on_escape"] == "remove"
+        if flags[F_ESCAPE] != BIG and remove:  # ejecta over an open face leave the run; through a wall is a failure
             before = int(dem.n_escaped[None])
             dem.park_escaped()
             left = int(dem.n_escaped[None]) - before
@@ -149,7 +151,8 @@ class Simulation:
         elif flags[F_OVERLAP] != BIG:
             what = (f"overlap beyond contact.max_overlap = {self.model.scene.data['contact']['max_overlap']:g} "
                     f"of the smaller diameter (largest {float(dem.max_overlap[None]):.3g}): "
-                    f"{where(flags[F_OVERLAP])}; the step is too large for the impact speeds or k_n too small")
+                    f"{where(flags[F_OVERLAP])}; " + ("the step is too large for the impact speeds or k_n too small"
+                                                  if step > 0 else "in the initial state: the beads given overlap"))
         elif flags[F_INTRUDER] != BIG:
             st = self.model.body.state()
             at = (f"intruder at X = {np.array2string(st['position'], precision=5)} m, "
@@ -162,8 +165,28 @@ class Simulation:
                 what = (f"intruder-wall overlap beyond contact.max_overlap = "
                         f"{self.model.scene.data['contact']['max_overlap']:g} of its diameter: {at}")
         else:
-            what = f"bead left the domain: {where(flags[F_ESCAPE])} is outside the box {list(dem.box[None])}"
+            pid = int(flags[F_ESCAPE])
+            what = f"bead left the domain: {where(pid)} is outside the box {list(dem.box[None])}"
+            faces = self._faces_crossed(arr["position"][pid], [float(b) for b in dem.box[None]])
+            walls = self.model.scene.data["domain"]["walls"]
+            open_ = [f for f in faces if f not in walls]
+            if open_ and not remove:
+                what += (f", through the open face {open_[0]} (domain.on_escape = \"remove\" takes such "
+                         f"beads out of the run instead)")
+            elif faces:
+                what += f", through the wall {faces[0]} (a bead passed through a wall: the step is too large)"
         raise RunFailure(f"{what}; at step {step}, t = {t:.6g} s")
+
+    @staticmethod
+    def _faces_crossed(x, box) -> list[str]:
+        """The box faces (x-, x+, ...) beyond which the point x lies."""
+        out = []
+        for a, axis in enumerate("xyz"):
+            if x[a] < 0.0:
+                out.append(axis + "-")
+            elif x[a] > box[a]:
+                out.append(axis + "+")
+        return out
 
     def _energy_source(self) -> bool:
         """True when something may feed mechanical energy in: a gas inflow, a prescribed intruder."""
@@ -285,7 +308,12 @@ class Simulation:
     def _run(self, fresh: bool) -> str:
         m = self.model
         if fresh and self.writer is not None:
-            self.guard()
+            try:
+                self.guard()
+            except RunFailure as exc:  # the initial state: the file records it (there is no checkpoint)
+                self.writer.add_snapshot(0, m.time, self.snapshot())
+                self.writer.flush(None, self._status_attrs(f"failed: {exc}"))
+                raise
             self._rows()
             self.writer.add_snapshot(0, m.time, self.snapshot())
             self.flush()

@@ -95,6 +95,7 @@ def test_sigkill_leaves_readable_file_and_resume_completes(scene_file, reference
     """
     rng = random.Random(11)
     env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
+    mid_run = 0
     for attempt in range(3):
         out = tmp_path / f"kill{attempt}"
         proc = subprocess.Popen([sys.executable, "-m", "dpib_taichi", "run", str(scene_file), "--out", str(out),
@@ -113,6 +114,7 @@ def test_sigkill_leaves_readable_file_and_resume_completes(scene_file, reference
         if status == "finished":
             continue
         assert status == "running"
+        mid_run += 1
         dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--resume",
              "--set", "output.checkpoint_interval=0.001")
         series, ck, _, status = read_all(out / "run.h5")
@@ -121,10 +123,13 @@ def test_sigkill_leaves_readable_file_and_resume_completes(scene_file, reference
             assert np.array_equal(ck[k], reference[1][k]), k
         for k in reference[0]:
             assert np.array_equal(series[k], reference[0][k]), k
+    # a kill that came after the end tested nothing: the run must be long enough for this machine
+    assert mid_run >= 1, "no kill landed while the run was stepping (it finished first every time)"
 
 
 def test_sigint_stops_with_checkpoint(scene_file, tmp_path):
-    """Ctrl-C: exit code 130, status "interrupted", a checkpoint at the stop; --resume finishes."""
+    """Ctrl-C: exit code 130, status "interrupted", a checkpoint at the stop (resuming from a
+    checkpoint is tested above)."""
     env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
     proc = subprocess.Popen([sys.executable, "-m", "dpib_taichi", "run", str(scene_file), "--out", str(tmp_path),
                              "--threads", "1", "--quiet", "--set", "time.end=1.0"],
@@ -177,3 +182,62 @@ checkpoint_interval = 5e-5
         assert f.attrs["status"].startswith("failed: overlap")
         ck_step = int(f["checkpoint/step"][()])
         assert 0 < ck_step < int(f.attrs["steps"])
+
+
+def test_failure_in_the_initial_state_leaves_a_run_file(tmp_path):
+    """Beads that overlap by 20% of a diameter in the given positions (limit 10%) fail the first
+    guard, before any step: exit 3, and run.h5 still records it (status "failed: overlap ... in
+    the initial state", the state as snapshot 0, no checkpoint: there is no good state), and
+    --resume then refuses with exit 2 (no checkpoint to resume from)."""
+    scene = tmp_path / "overlap.toml"
+    scene.write_text("""
+[domain]
+size = [0.004, 0.004, 0.004]
+gravity = [0.0, 0.0, 0.0]
+[particles]
+diameter = 5e-4
+density = 2500.0
+positions = [[0.0016, 0.002, 0.002], [0.0020, 0.002, 0.002]]
+[contact]
+k_n = 100.0
+e_n = 0.9
+e_t = 0.33
+friction = 0.1
+[time]
+end = 0.001
+""")
+    out = tmp_path / "out"
+    p = dpib("run", str(scene), "--out", str(out), "--quiet", check=False)
+    assert p.returncode == 3, p.stderr
+    assert "in the initial state" in p.stderr and "at step 0," in p.stderr and "Traceback" not in p.stderr
+    with h5py.File(out / "run.h5", "r") as f:
+        assert f.attrs["status"].startswith("failed: overlap beyond contact.max_overlap")
+        assert "checkpoint" not in f
+        x = np.asarray(f["snapshots/000000/particles/position"])
+        assert np.allclose(x[:, 0], [0.0016, 0.0020])
+    p = dpib("run", str(scene), "--out", str(out), "--quiet", "--resume", check=False)
+    assert p.returncode == 2 and "no checkpoint" in p.stderr, p.stderr
+
+
+def test_ctrl_c_before_stepping_exits_cleanly_and_keeps_the_old_file(scene_file, tmp_path, monkeypatch, capsys):
+    """Ctrl-C while the model is built (compiling) gives exit 130 and a one-line message, no
+    traceback; under --force an earlier run.h5 is left byte for byte as it was (it is replaced
+    at the new run's first write), and a fresh folder gets no run file."""
+    import dpib_taichi.model
+    from dpib_taichi import cli
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(dpib_taichi.model, "build", interrupted)
+    fresh = tmp_path / "fresh"
+    assert cli.main(["run", str(scene_file), "--out", str(fresh), "--quiet"]) == 130
+    assert "interrupted before stepping began" in capsys.readouterr().err
+    assert not (fresh / "run.h5").exists()
+    old = tmp_path / "old"
+    old.mkdir()
+    with h5py.File(old / "run.h5", "w") as f:
+        f.attrs["status"] = "finished"
+    before = (old / "run.h5").read_bytes()
+    assert cli.main(["run", str(scene_file), "--out", str(old), "--quiet", "--force"]) == 130
+    assert (old / "run.h5").read_bytes() == before

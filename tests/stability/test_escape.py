@@ -1,4 +1,7 @@
-"""Ejecta over an open top leave the run; they do not stop it (issue 6: impacts throw beads out).
+"""A bead leaving through a face that is not a wall: by default the run stops with a failure
+naming the bead, the face, the step and the time (issue 2, DESIGN section 3); with
+domain.on_escape = "remove" such ejecta leave the run and it goes on (issue 6: impacts throw beads
+out).
 
 Reference: a bead thrown straight up at v0 from z0 in gravity passes the open top of a box of
 height L when v0^2 > 2 g (L - z0): here v0 = 1 m/s from 2 mm in a 20 mm box (reaches 53 mm), so
@@ -9,8 +12,10 @@ the other bead untouched (still at rest on the floor, its energy unchanged to ro
 import math
 
 import numpy as np
+import pytest
 
 from dem_helpers import GLASS, TABLE1, started_model
+from dpib_taichi.errors import RunFailure
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import load_scene
 from dpib_taichi.simulation import Simulation
@@ -18,7 +23,7 @@ from dpib_taichi.simulation import Simulation
 
 def test_bead_over_the_open_top_is_taken_out_and_the_run_goes_on():
     r = 0.5 * GLASS["diameter"]
-    data = dict(name="escape", domain=dict(size=[0.004, 0.004, 0.02]),
+    data = dict(name="escape", domain=dict(size=[0.004, 0.004, 0.02], on_escape="remove"),
                 particles=dict(**GLASS, positions=[[0.001, 0.002, 0.002], [0.003, 0.002, r]],
                                velocities=[[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]]),
                 contact=TABLE1, time=dict(end=0.04), output=dict(series_interval=0.001))
@@ -58,7 +63,8 @@ def test_bead_out_through_a_side_face_under_a_lid_is_parked_without_harm():
     mass and no radius: it must take part in no wall or bead contact (the wall dashpot of a
     massless bead is infinite: NaN before the fix), and the run finishes."""
     r = 0.5 * GLASS["diameter"]
-    data = dict(name="side_escape", domain=dict(size=[0.004, 0.004, 0.004], walls=["x-", "y-", "y+", "z-", "z+"]),
+    data = dict(name="side_escape", domain=dict(size=[0.004, 0.004, 0.004], walls=["x-", "y-", "y+", "z-", "z+"],
+                                                       on_escape="remove"),
                 particles=dict(**GLASS, positions=[[0.003, 0.002, 0.002], [0.001, 0.002, r]],
                                velocities=[[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
                 contact=TABLE1, time=dict(end=0.01), output=dict(series_interval=0.001))
@@ -71,3 +77,41 @@ def test_bead_out_through_a_side_face_under_a_lid_is_parked_without_harm():
     assert a["radius"][0] == 0.0 and a["position"][0][2] > 0.004  # parked behind the lid
     assert np.all(np.isfinite(a["velocity"])) and np.allclose(a["velocity"][0], 0.0)
     assert a["radius"][1] == r and abs(a["position"][1][2] - r) < 1e-3 * r
+
+
+def test_bead_over_the_open_top_stops_the_run_by_default():
+    """The first scene without domain.on_escape: the bead thrown up leaves through the open top
+    (z+) at t = 21.6 ms (above); the guard after it (every 100 steps) stops the run with a
+    failure that names bead 0, the face z+, the step and the time, and the writer is told
+    status = "failed: ..." with no new checkpoint (the last good one stays in the file)."""
+    r = 0.5 * GLASS["diameter"]
+    data = dict(name="escape_stop", domain=dict(size=[0.004, 0.004, 0.02]),
+                particles=dict(**GLASS, positions=[[0.001, 0.002, 0.002], [0.003, 0.002, r]],
+                               velocities=[[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]]),
+                contact=TABLE1, time=dict(end=0.04), output=dict(series_interval=0.001))
+    sc = load_scene(text=toml_text.dumps(data), name="escape_stop")
+    assert sc.data["domain"]["on_escape"] == "stop"
+    m = started_model(sc)
+    flushes = []
+
+    class W:
+        def add_row(self, group, row):
+            pass
+
+        def add_snapshot(self, *a):
+            pass
+
+        def flush(self, checkpoint, attrs):
+            flushes.append((checkpoint is not None, attrs["status"]))
+
+    sim = Simulation(m, writer=W(), quiet=True)
+    with pytest.raises(RunFailure) as caught:
+        sim.run()
+    msg = str(caught.value)
+    g, v0, z0, L = 9.81, 1.0, 0.002, 0.02
+    t_out = (v0 - math.sqrt(v0 ** 2 - 2 * g * (L - z0))) / g
+    assert "bead 0 " in msg and "open face z+" in msg and "on_escape" in msg, msg
+    assert t_out <= m.time <= t_out + 100 * sc.derived["dt"] + 1e-3  # stopped at the first guard after
+    assert f"at step {m.step_index}," in msg
+    assert flushes[-1][0] is False and flushes[-1][1].startswith("failed: bead left the domain")
+    assert int(m.dem.n_escaped[None]) == 0
