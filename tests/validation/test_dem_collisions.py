@@ -20,7 +20,9 @@ BOX = [0.004, 0.004, 0.004]
 ALL_WALLS = ["x-", "x+", "y-", "y+", "z-", "z+"]
 
 
-def pair_scene(e_n, steps_per_tc, wall=False, v_t_over_v_n=0.0, mu=0.1, e_t=0.33, v_n=0.1):
+def pair_scene(e_n, steps_per_tc, wall=False, v_t_over_v_n=0.0, mu=0.1, e_t=0.33, v_n=0.1, dem_dt=None):
+    """Two beads head on, or one bead onto the floor; dt = t_c,min / steps_per_tc (t_c,min is the
+    bead-bead t_c even with one bead), or dem_dt when given."""
     c = dict(TABLE1, e_n=e_n, e_t=e_t, friction=mu)
     if wall:
         # one bead moving down onto the floor z- (no gravity): starts just clear of the wall
@@ -34,7 +36,7 @@ def pair_scene(e_n, steps_per_tc, wall=False, v_t_over_v_n=0.0, mu=0.1, e_t=0.33
         walls = []
     return scene_from(dict(size=BOX, walls=walls, gravity=[0.0, 0.0, 0.0]),
                       dict(density=GLASS["density"], diameter=2 * R, positions=pos, velocities=vel),
-                      c, dict(end=1e-3, dem_steps_per_collision=steps_per_tc))
+                      c, dict(end=1e-3, dem_dt=dem_dt) if dem_dt else dict(end=1e-3, dem_steps_per_collision=steps_per_tc))
 
 
 def crossing_times(t, delta):
@@ -54,13 +56,18 @@ def crossing_times(t, delta):
 
 
 def collide(e_n, steps_per_tc, wall=False):
-    """Returns (measured e_n, measured duration, analytic t_c)."""
+    """Returns (measured e_n, measured duration, analytic t_c), at dt = t_c / steps_per_tc of the
+    pair itself (the bead-wall t_c, with m_eff = m, for the wall: the scene's own dt would be the
+    shorter bead-bead t_c over steps_per_tc)."""
     sc = pair_scene(e_n, steps_per_tc, wall=wall)
-    m = started_model(sc)
     law = sc.law_pw if wall else sc.law_pp
     mass = dv.sphere_mass(2 * R, GLASS["density"])
     m_eff = mass if wall else mass / 2
     tc = law.t_c(m_eff)
+    if wall:
+        sc = pair_scene(e_n, steps_per_tc, wall=wall, dem_dt=tc / steps_per_tc)
+    m = started_model(sc)
+    assert abs(m.dt * steps_per_tc / tc - 1.0) < 1e-12
     n = int(3.0 * tc / m.dt) + 20
     x, v, _, _ = track(m, n)
     t = m.dt * np.arange(1, n + 1)
