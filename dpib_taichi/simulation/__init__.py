@@ -54,6 +54,7 @@ class Simulation:
         self.prior_wall = 0.0
         self.last_flush_wall = _time.perf_counter()
         self.energy_ref = None  # (E at the start of this process's stepping, energy scale so far)
+        self.checked_step = None  # the step of the last guard check that passed
 
     # ------------------------------------------------------------ output pieces
     def series_row(self, reset: bool = True) -> dict:
@@ -128,6 +129,7 @@ class Simulation:
                 self._intruder_cfl()
             self._energy_guard()
             self._clamp_guard()
+            self.checked_step = self.model.step_index
             return
         step, t = self.model.step_index, self.model.time
         arr = dem.arrays(by_pid=True)
@@ -175,7 +177,9 @@ class Simulation:
                          f"beads out of the run instead)")
             elif faces:
                 what += f", through the wall {faces[0]} (a bead passed through a wall: the step is too large)"
-        raise RunFailure(f"{what}; at step {step}, t = {t:.6g} s")
+        # the guards run every GUARD_STEPS steps and at each output: say since when it can be
+        since = "" if self.checked_step is None else f" (the check before, at step {self.checked_step}, passed)"
+        raise RunFailure(f"{what}; at step {step}, t = {t:.6g} s{since}")
 
     @staticmethod
     def _faces_crossed(x, box) -> list[str]:

@@ -10,6 +10,7 @@ bead counted in /series/escaped, taken out (mass and radius 0: no energy, contac
 the other bead untouched (still at rest on the floor, its energy unchanged to round-off).
 """
 import math
+import re
 
 import numpy as np
 import pytest
@@ -113,5 +114,7 @@ def test_bead_over_the_open_top_stops_the_run_by_default():
     assert "bead 0 " in msg and "open face z+" in msg and "on_escape" in msg, msg
     assert t_out <= m.time <= t_out + 100 * sc.derived["dt"] + 1e-3  # stopped at the first guard after
     assert f"at step {m.step_index}," in msg
+    before = int(re.search(r"\(the check before, at step (\d+), passed\)", msg).group(1))
+    assert m.step_index - 100 <= before < m.step_index  # guards every 100 steps and at each output
     assert flushes[-1][0] is False and flushes[-1][1].startswith("failed: bead left the domain")
     assert int(m.dem.n_escaped[None]) == 0

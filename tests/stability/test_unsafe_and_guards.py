@@ -77,5 +77,7 @@ def test_nan_or_inf_in_a_bead_stops_the_run_naming_it(bad):
     v = d.v.to_numpy()
     v[i, 1] = bad
     d.v.from_numpy(v)
-    with pytest.raises(RunFailure, match=r"NaN or inf in the bead state: bead 7 at x = "):
+    with pytest.raises(RunFailure, match=r"NaN or inf in the bead state: bead 7 at x = ") as caught:
         sim.guard()
+    # where and when: the step and time of the check, and the last check that passed
+    assert "; at step 0, t = 0 s (the check before, at step 0, passed)" in str(caught.value)
