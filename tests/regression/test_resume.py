@@ -67,25 +67,43 @@ def read_all(path):
     return series, ck, snaps, status
 
 
+def read_snapshots(path):
+    """{snapshot name: (time, {dataset: array})} of the particle snapshots."""
+    with h5py.File(path, "r") as f:
+        return {name: (float(g.attrs["time"]), {k: np.asarray(v) for k, v in g["particles"].items()})
+                for name, g in f["snapshots"].items()}
+
+
 @pytest.fixture(scope="module")
 def reference(scene_file, tmp_path_factory):
     out = tmp_path_factory.mktemp("ref")
     dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet")
-    return read_all(out / "run.h5")
+    return (*read_all(out / "run.h5"), out / "run.h5")
+
+
+def reference_path(reference):
+    return reference[4]
 
 
 def test_resume_equals_uninterrupted(scene_file, reference, tmp_path):
-    """N steps, stop, --resume for N more == 2N steps: every series row and the checkpoint equal."""
+    """N steps, stop, --resume for N more == 2N steps: every series row, every snapshot (time and
+    particle datasets) and the checkpoint equal, bit for bit."""
     dpib("run", str(scene_file), "--out", str(tmp_path), "--threads", "1", "--quiet", "--set", "time.end=0.01")
     dpib("run", str(scene_file), "--out", str(tmp_path), "--threads", "1", "--quiet", "--resume")
     series, ck, snaps, status = read_all(tmp_path / "run.h5")
-    ref_series, ref_ck, ref_snaps, _ = reference
+    ref_series, ref_ck, ref_snaps, _, _ = reference
     assert status == "finished"
     assert snaps == ref_snaps
     for k in ref_series:
         assert np.array_equal(series[k], ref_series[k]), k
     for k in ref_ck:
         assert np.array_equal(ck[k], ref_ck[k]), k
+    got, ref = read_snapshots(tmp_path / "run.h5"), read_snapshots(reference_path(reference))
+    for name, (t, arrays) in ref.items():
+        assert got[name][0] == t, name
+        assert set(got[name][1]) == set(arrays), name
+        for k, a in arrays.items():
+            assert np.array_equal(got[name][1][k], a), (name, k)
 
 
 def test_sigkill_leaves_readable_file_and_resume_completes(scene_file, reference, tmp_path):
