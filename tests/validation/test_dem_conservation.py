@@ -45,10 +45,13 @@ def test_elastic_gas_keeps_energy():
         energies.append(s["kinetic_energy"] + s["elastic_energy"])
     total0 = e0["kinetic_energy"] + e0["elastic_energy"]
     drift = np.max(np.abs(np.array(energies) / total0 - 1.0))
-    # the gas must actually collide: the velocity distribution changes
+    # the beads must actually collide with each other: a bounce off a frictionless elastic wall
+    # flips one velocity component and keeps the speed, a bead-bead collision exchanges energy,
+    # so most beads must end with a speed other than their initial one
     v_end = m.dem.arrays()["velocity"]
-    changed = np.mean(np.linalg.norm(v_end - vel, axis=1) > 1e-3)
-    print(f"max relative energy drift {drift:.2e}, beads whose velocity changed {changed:.2f}")
+    s0, s1 = np.linalg.norm(vel, axis=1), np.linalg.norm(v_end, axis=1)
+    changed = np.mean(np.abs(s1 - s0) > 0.01 * s0)
+    print(f"max relative energy drift {drift:.2e}, beads whose speed changed by > 1% {changed:.2f}")
     assert changed > 0.5
     assert drift < 0.01
 
