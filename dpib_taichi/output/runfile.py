@@ -45,7 +45,8 @@ class RunWriter:
         self.pending_create = dict(root_attrs or {}) if create else None
 
     def _create(self, tmp: str):
-        """The first flush makes the file, so run.h5 never exists without a checkpoint."""
+        """The first flush makes the file: a run.h5 holds a checkpoint from its first flush on, except
+        that of a run whose initial state failed a guard (status "failed: ...", snapshot 0 only)."""
         with h5py.File(tmp, "w") as f:
             for k, v in self.pending_create.items():
                 f.attrs[k] = v
