@@ -124,8 +124,9 @@ def main(argv=None) -> int:
         print(f"\nrun failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:  # Ctrl-C before stepping began (loading, compiling, preparing a bed)
-        print("\ninterrupted before stepping began: no new output; an earlier run.h5 there is left as "
-              "it was (with --resume: cut back to its checkpoint, resumable as before)", file=sys.stderr)
+        print("\ninterrupted before the run began stepping (loading, compiling or preparing its bed; a "
+              "bed is cached only once complete): no new output; an earlier run.h5 there is left as it "
+              "was (with --resume: cut back to its checkpoint, resumable as before)", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
 
@@ -274,6 +275,8 @@ def prepare_bed(scene_path: str, out: str, arch: str = "cpu", threads=None, quie
     ns = argparse.Namespace(scene=scene_path, arch=arch, out=out, overrides=[], resume=False, force=True,
                             quiet=quiet, threads=threads)
     rc = cmd_prepare(ns)
+    if rc == EXIT_INTERRUPTED:  # Ctrl-C in the preparation: the run that asked for the bed stops too
+        raise KeyboardInterrupt
     if rc != 0:
         raise RunFailure(f"preparing the bed {scene_path} stopped with exit code {rc}")
     return rc

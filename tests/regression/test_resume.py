@@ -250,7 +250,7 @@ def test_ctrl_c_before_stepping_exits_cleanly_and_keeps_the_old_file(scene_file,
     monkeypatch.setattr(dpib_taichi.model, "build", interrupted)
     fresh = tmp_path / "fresh"
     assert cli.main(["run", str(scene_file), "--out", str(fresh), "--quiet"]) == 130
-    assert "interrupted before stepping began" in capsys.readouterr().err
+    assert "interrupted before the run began stepping" in capsys.readouterr().err
     assert not (fresh / "run.h5").exists()
     old = tmp_path / "old"
     old.mkdir()
@@ -259,3 +259,7 @@ def test_ctrl_c_before_stepping_exits_cleanly_and_keeps_the_old_file(scene_file,
     before = (old / "run.h5").read_bytes()
     assert cli.main(["run", str(scene_file), "--out", str(old), "--quiet", "--force"]) == 130
     assert (old / "run.h5").read_bytes() == before
+    # Ctrl-C in a bed preparation (exit 130 there) stops the run that asked for the bed the same way
+    monkeypatch.setattr(cli, "cmd_prepare", lambda args: 130)
+    with pytest.raises(KeyboardInterrupt):
+        cli.prepare_bed(str(scene_file), str(tmp_path / "bed"))
