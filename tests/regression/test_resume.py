@@ -248,8 +248,9 @@ def test_ctrl_c_before_stepping_exits_cleanly_and_keeps_the_old_file(scene_file,
         raise KeyboardInterrupt
 
     monkeypatch.setattr(dpib_taichi.model, "build", interrupted)
+    arch = ["--arch", os.environ.get("DPIB_TEST_ARCH", "cpu")]  # the worker's Taichi as conftest set it up
     fresh = tmp_path / "fresh"
-    assert cli.main(["run", str(scene_file), "--out", str(fresh), "--quiet"]) == 130
+    assert cli.main(["run", str(scene_file), "--out", str(fresh), "--quiet", *arch]) == 130
     assert "interrupted before the run began stepping" in capsys.readouterr().err
     assert not (fresh / "run.h5").exists()
     old = tmp_path / "old"
@@ -257,7 +258,7 @@ def test_ctrl_c_before_stepping_exits_cleanly_and_keeps_the_old_file(scene_file,
     with h5py.File(old / "run.h5", "w") as f:
         f.attrs["status"] = "finished"
     before = (old / "run.h5").read_bytes()
-    assert cli.main(["run", str(scene_file), "--out", str(old), "--quiet", "--force"]) == 130
+    assert cli.main(["run", str(scene_file), "--out", str(old), "--quiet", "--force", *arch]) == 130
     assert (old / "run.h5").read_bytes() == before
     # Ctrl-C in a bed preparation (exit 130 there) stops the run that asked for the bed the same way
     monkeypatch.setattr(cli, "cmd_prepare", lambda args: 130)
