@@ -91,7 +91,9 @@ def test_newton_third_law_intruder_into_a_bead_cluster():
 
 def test_intruder_comes_to_rest_on_a_bed_and_its_weight_is_carried():
     """Beads (e_n 0.5) and a 2 mm glass intruder above them fall together; by the end the intruder
-    rests (|V| < 1 cm/s) and the bed carries its weight: mean F_contact,z = m g within 1%."""
+    rests (|V| < 1 cm/s) and the bed carries its weight: mean F_contact,z = m g within 1%, and
+    F_contact equals the sum of the reactions of the beads it touches to round-off (Newton's
+    third law; the wall-free cluster test checks it through the total momentum)."""
     D = 0.002
     sc = _scene(domain=dict(size=[0.005, 0.005, 0.008]),
                 particles=dict(**GLASS, count=300, seed=1),
@@ -109,3 +111,10 @@ def test_intruder_comes_to_rest_on_a_bed_and_its_weight_is_carried():
     assert fz == pytest.approx(mI * g, rel=0.01)
     # carried by the beads, not the floor: its lowest point is clear of the floor's contact reach
     assert rows[-1]["position"][2] - 0.5 * D > 0.1 * GLASS["diameter"]
+    # and F_contact is the beads' reaction (-F of each bead in contact, as the beads' own force
+    # loop wrote it), summed: equal to round-off (the sums differ only in their order)
+    on = m.dem.c_on.to_numpy()[:m.dem.n[None]] != 0
+    reaction = m.dem.c_f.to_numpy()[:m.dem.n[None]][on].sum(axis=0)
+    f_c = m.body.state()["force_contact"]
+    assert on.sum() >= 3
+    np.testing.assert_allclose(f_c, reaction, rtol=0, atol=1e-12 * mI * g)
