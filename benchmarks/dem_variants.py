@@ -54,6 +54,42 @@ ROOT = os.path.dirname(HERE)
 PKG = os.path.join(ROOT, "dpib_taichi")
 OUT = os.path.join(HERE, ".cache", "variants")
 
+
+# twophase, twophase2: each bead's own entries sifted first (indices of the near or held ones into a
+# local array of NB), then the loop as it was over those; they differ only in the sift's test
+_NB = ("""        S = ti.static(self.slots)
+        P = ti.static(self.pair_capacity)
+""", """        S = ti.static(self.slots)
+        P = ti.static(self.pair_capacity)
+        NB = ti.static(self.max_neighbours)
+""")
+
+
+def _sift(reach_lines, near, after_dist=""):
+    """The edit that puts a branch-free sift (near: its test of entry e) before the own-pair loop."""
+    return ("""            e0, e1 = self.own_entries(i)
+            for e in range(e0, e1):
+                d_old = self.pair_dt[e]
+                held = d_old.dot(d_old) > 0.0
+                j = self.pair_j[e]
+""", """            e0, e1 = self.own_entries(i)
+            cand = ti.Vector([0] * NB)
+            k = 0
+            for e in range(e0, ti.min(e1, e0 + NB)):
+                h0 = self.pair_dt[e]
+                j0 = self.pair_j[e]
+                d0 = self.nearest_image(xi - self.x[j0])
+""" + reach_lines + """                dist20 = d0.dot(d0)
+""" + after_dist + """                cand[k] = e
+                k += ti.cast((""" + near + """) or h0.dot(h0) > 0.0, ti.i32)
+            for u in range(k):
+                e = cand[u]
+                d_old = self.pair_dt[e]
+                held = d_old.dot(d_old) > 0.0
+                j = self.pair_j[e]
+""")
+
+
 EDITS = {
     "nolaw": [(
         """                    f_n, f_t, d_c, phi = spring_dashpot(
@@ -129,63 +165,14 @@ EDITS = {
             eta_n0, eta_t0 = damping_coefficients(c_n, c_t, k_n, k_t, 1.0)  # per sqrt(kg)
             weta_n0, weta_t0 = damping_coefficients(wc_n, wc_t, wk_n, wk_t, 1.0)
 """)],
-    "twophase": [("""            e0, e1 = self.own_entries(i)
-            for e in range(e0, e1):
-                d_old = self.pair_dt[e]
-                held = d_old.dot(d_old) > 0.0
-                j = self.pair_j[e]
-""", """            e0, e1 = self.own_entries(i)
-            cand = ti.Vector([0] * NB)
-            k = 0
-            for e in range(e0, ti.min(e1, e0 + NB)):
-                h0 = self.pair_dt[e]
-                j0 = self.pair_j[e]
-                d0 = self.nearest_image(xi - self.x[j0])
-                reach0 = ri + self.radius[j0] + skin
-                dist20 = d0.dot(d0)
-                cand[k] = e
-                k += ti.cast((dist20 < reach0 * reach0 and dist20 > 0.0) or h0.dot(h0) > 0.0, ti.i32)
-            for u in range(k):
-                e = cand[u]
-                d_old = self.pair_dt[e]
-                held = d_old.dot(d_old) > 0.0
-                j = self.pair_j[e]
-"""), ("""        S = ti.static(self.slots)
-        P = ti.static(self.pair_capacity)
-""", """        S = ti.static(self.slots)
-        P = ti.static(self.pair_capacity)
-        NB = ti.static(self.max_neighbours)
-""")],
-    "twophase2": [("""            e0, e1 = self.own_entries(i)
-            for e in range(e0, e1):
-                d_old = self.pair_dt[e]
-                held = d_old.dot(d_old) > 0.0
-                j = self.pair_j[e]
-""", """            e0, e1 = self.own_entries(i)
-            cand = ti.Vector([0] * NB)
-            k = 0
-            for e in range(e0, ti.min(e1, e0 + NB)):
-                h0 = self.pair_dt[e]
-                j0 = self.pair_j[e]
-                d0 = self.nearest_image(xi - self.x[j0])
-                rsum0 = ri + self.radius[j0]
+    "twophase": [_sift("""                reach0 = ri + self.radius[j0] + skin
+""", "dist20 < reach0 * reach0 and dist20 > 0.0"), _NB],
+    "twophase2": [_sift("""                rsum0 = ri + self.radius[j0]
                 reach0 = rsum0 + skin
-                dist20 = d0.dot(d0)
-                dvp0 = vpi - self.vp[j0]
+""", "dist20 < reach0 * reach0 and dist20 > 0.0 and (dist20 < rsum0 * rsum0 or dvp0.dot(dvp0) >= bound0 * bound0)",
+                        """                dvp0 = vpi - self.vp[j0]
                 bound0 = (dist20 - rsum0 * rsum0) / (reach0 * dt + 1e-300)
-                cand[k] = e
-                k += ti.cast((dist20 < reach0 * reach0 and dist20 > 0.0 and (dist20 < rsum0 * rsum0 or dvp0.dot(dvp0) >= bound0 * bound0)) or h0.dot(h0) > 0.0, ti.i32)
-            for u in range(k):
-                e = cand[u]
-                d_old = self.pair_dt[e]
-                held = d_old.dot(d_old) > 0.0
-                j = self.pair_j[e]
-"""), ("""        S = ti.static(self.slots)
-        P = ti.static(self.pair_capacity)
-""", """        S = ti.static(self.slots)
-        P = ti.static(self.pair_capacity)
-        NB = ti.static(self.max_neighbours)
-""")],
+"""), _NB],
     "base": [],
 }
 
