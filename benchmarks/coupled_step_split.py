@@ -88,7 +88,8 @@ def split_step(m, times, iters):
 
     def assemble():
         flow_mod._assemble(grid.eps, grid.eps_old, grid.u_star, grid.v_star, grid.w_star,
-                           grid.beta_x, grid.beta_y, grid.beta_z, *grid.h, fl.rho, float(dt_f),
+                           grid.beta_x, grid.beta_y, grid.beta_z, ti.Vector(fl.bc_codes, ti.i32), *grid.h,
+                           fl.rho, float(dt_f),
                            s.a_x, s.a_y, s.a_z, s.b, s.p)
 
     if m.reorder_steps and m.step_index % m.reorder_steps == 0 and m.step_index > 0:

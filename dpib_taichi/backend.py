@@ -13,6 +13,14 @@ reassociation, no contraction into FMA, NaN tests kept), so a kernel's bits depe
 only on its operations, not on what the compiler saw around them: the fused DEM
 steps (DEM.advance) give the bits of single steps, whatever the output schedule
 that splits a run. On a GPU, Taichi's fast math (the speed that matters there).
+
+Compilation: on the CPU, Taichi's own IR optimisation passes are off
+(``advanced_optimization=False``); LLVM still optimises every kernel. Measured
+(benchmarks/RESULTS.md, "Taichi's IR optimisation on the CPU"): the same bits (a
+coupled crater run on one thread, the 32,768-bead DEM bed on two), the same
+stepping speed, and the fluid kernels compile about 3.5x faster (a channel grid:
+16 s -> 4.4 s). Every new grid compiles its kernels afresh, so this is most of
+the test suite's time. On a GPU, Taichi's default (not measured there).
 """
 from __future__ import annotations
 
@@ -56,7 +64,8 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
                "vulkan": ti.vulkan, "metal": ti.metal}[arch]
     kwargs = dict(arch=ti_arch, default_fp=ti.f64 if precision == "f64" else ti.f32,
                   default_ip=ti.i32, enable_fallback=False, offline_cache=True,
-                  debug=debug, log_level=ti.WARN, random_seed=0, fast_math=arch != "cpu")
+                  debug=debug, log_level=ti.WARN, random_seed=0, fast_math=arch != "cpu",
+                  advanced_optimization=arch != "cpu")
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     try:

@@ -23,6 +23,8 @@ import sys
 
 import pytest
 
+from ib_drag_case import U as IB_U  # tests/ib_drag_case.py: the fixed-sphere set-up (inflow speed, m/s)
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
 
@@ -121,13 +123,21 @@ def test_ib_drag_within_issue_bound(f64):
     uniform flow. No order is promised (the retraction is calibrated; the signed error can
     change sign along D/h), so what is asserted is issue 4's criterion at its resolution,
     |C_D/C_SN - 1| < 10% at D/h = 5, and that the error at D/h = 5 is below the one at D/h = 4
-    (measured +12.9% at D/h 4, +8.9% at D/h 5)."""
+    (measured +12.9% at D/h 4, +8.9% at D/h 5).
+
+    The D/h = 5 run is tests/validation/test_ib_sphere_drag.py's Re = 50 case (40 x 40 x 64
+    cells, 8 D/U), run once for both: its checks are here too, as they were there: steady
+    (C_D changed under 1% over the last D/U; measured -0.12%) and no-slip held after the
+    projection (slip below 5% of U; measured 3.9%)."""
     (s,) = _series(f64, "ib_drag", "|C_D/C_SN - 1|, Re = 50")
     err = {r["setting"]: r["error"] for r in s["rows"]}
     print(f"ib_drag: signed errors {[(r['setting'], r['signed_error']) for r in s['rows']]}")
     assert sorted(err) == [4.0, 5.0], err
     assert err[5.0] < 0.10, err
     assert err[5.0] < err[4.0], err
+    (r5,) = [r for r in s["rows"] if r["setting"] == 5.0]
+    assert abs(r5["drift_last_DU"]) < 0.01, r5
+    assert r5["slip"] < 0.05 * IB_U, r5
 
 
 def test_full_only_cases_skipped(f64):

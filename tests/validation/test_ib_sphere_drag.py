@@ -32,7 +32,7 @@ sphere 4 D from the inflow), C_D at box widths 4.8 D / 8 D / 11.2 D:
 The asserted C_D are the 8 D values, uncorrected: every correction lowers them.
 
 Measured on the 2-core CPU (f64), see MEASURED below. r_d = 0.5 was chosen at Re = 10; CI
-runs Re = 50 (38 s), an independent check; Re = 1 (also independent), Re = 10 (the calibration
+runs Re = 50 (38 s; in test_accuracy_quick.py, see below), an independent check; Re = 1 (also independent), Re = 10 (the calibration
 point) and the confinement study are marked slow (pytest -m slow).
 
 D/h = 10 (issue 4; slow, test_drag_dh10): the same box at twice the resolution, r_d = 0.5,
@@ -95,10 +95,12 @@ def test_confinement_re10():
     assert abs(narrow / wide - 1.0) < 0.02, (narrow, wide)
 
 
-def test_drag_re50():
-    hist, per, wall = sphere_drag(50.0, cells=(40, 40, 64), t_end=8.0)
-    ratio = _check(50.0, hist, per)
-    print(f"Re = 50: C_D = {hist[-1]:.4f}, ratio {ratio:.4f}, {wall:.1f} s")
+# Re = 50 at D/h = 5 (40 x 40 x 64 cells, 8 D/U): in CI through the accuracy report's quick mode,
+# tests/validation/test_accuracy_quick.py::test_ib_drag_within_issue_bound, which runs this very
+# case (case.run with case.box_cells(5, 8, 12.8), t_end 8) and asserts what _check and
+# sphere_drag do here (within 10% of Schiller-Naumann, steady over the last D/U, slip < 5% U);
+# one run serves both (it was run twice, ~55 s each on CI's 2 cores). By hand:
+# `python benchmarks/accuracy.py --quick --cases ib_drag --no-f32`.
 
 
 # ---------------------------------------------------------------- D/h = 10 (issue 4, slow)
