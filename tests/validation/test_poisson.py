@@ -246,3 +246,35 @@ def test_bad_input_messages():
         PressureSolver((4, 4, 4), (1, 1, 1), {"z+": ("dirichlet",)})
     with pytest.raises(ValueError, match="method"):
         PressureSolver((4, 4, 4), (1, 1, 1), method="sor")
+
+
+@pytest.mark.parametrize("shape, bc, periodic, fused_from", [
+    ((16, 16, 16), TOP_DIRICHLET, (), 1),            # a parallel level above the serial ones
+    ((12, 9, 10), {}, (), 0),                        # all serial, odd sizes, all Neumann
+    ((8, 8, 6), {"z-": ("dirichlet", 1.0)}, (0, 1), 0),  # periodic x and y
+    ((4, 4, 18), TOP_DIRICHLET, (0, 1), 0),          # the U_mf test's grid
+])
+def test_fused_serial_levels_equal_the_level_by_level_vcycle(shape, bc, periodic, fused_from):
+    """The serial levels of a V-cycle run in one kernel (pressure._mg_serial_vcycle, and their
+    coefficients by _mg_pack + _mg_serial_coarsen) instead of two launches per level. Reference:
+    the level-by-level V-cycle (fuse_serial=False) on the same random coefficients and residual.
+    The fused kernel repeats their arithmetic operation for operation, so z = M r must agree bit
+    for bit (tolerance zero); the V-cycle has no reductions, so this holds for any thread
+    count. Also asserted: which levels were fused, so the comparison is not vacuous."""
+    rng = np.random.default_rng(5)
+    nx, ny, nz = shape
+    a = [0.5 + rng.random((nx + 1, ny, nz)), 0.5 + rng.random((nx, ny + 1, nz)),
+         0.5 + rng.random((nx, ny, nz + 1))]
+    r = rng.standard_normal(shape)
+    z = {}
+    for fuse in (True, False):
+        s = PressureSolver(shape, (0.01, 0.012, 0.009), bc=bc, method="mgpcg", periodic=periodic,
+                           fuse_serial=fuse)
+        assert s._fused_from == (fused_from if fuse else None)
+        _fill(s, a, np.zeros(shape))
+        s._prepare_coefficients()
+        s._r.from_numpy(r)
+        s._vcycle()
+        z[fuse] = s._z.to_numpy()
+    assert np.abs(z[True]).max() > 0.0
+    assert np.array_equal(z[True], z[False])

@@ -102,7 +102,15 @@ plus the new direction another; each multigrid level costs two launches per V-cy
 zero, pre-smoothing, restriction; up: prolongation, post-smoothing; the sweeps are unrolled
 with ``ti.static`` into consecutive top-level loops, each parallel), the coarsest level one
 (a serial kernel); Jacobi runs two sweeps per launch (so its iteration count is even).
-Levels below 4096 cells run their loops on one thread. All loops are parallel over the
+Levels below 4096 cells run their loops on one thread, and when there are two or more such
+levels they run in one launch (``fuse_serial``, default on): the serial levels are packed one
+after another into flat arrays and one serial kernel does their whole part of the V-cycle
+(_mg_serial_vcycle; their coefficients likewise, _mg_pack and _mg_serial_coarsen), with the
+arithmetic of the per-level kernels operation for operation, so the bits are the same
+(tests/validation/test_poisson.py). A launch with ndarray arguments costs ~50-150 us on the
+CPU from Python, the loops of a level of a few hundred cells a few us: on the U_mf test's 4 x 4
+x 18 grid a V-cycle took ~2.0-2.5 ms in nine launches and takes ~0.2 ms in one, and that
+test's bed preparation 27.4 s -> 19.3 s (benchmarks/RESULTS.md). All loops are parallel over the
 (i, j) columns with a serial inner loop over k: on the CPU this is 3x faster than a 3-D loop
 over ndarray shapes and lets every reduction add one float atomic per column instead of one
 per cell (20x faster). On a GPU this gives nx * ny threads per loop (900 for the paper's
@@ -116,6 +124,7 @@ deterministic.
 
 import math
 
+import numpy as np
 import taichi as ti
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
@@ -507,6 +516,186 @@ def _coarsen_coeffs(Tx: _A3, Ty: _A3, Tz: _A3, rx: ti.i32, ry: ti.i32, rz: ti.i3
                            + Tcz[I, J, K] + Tcz[I, J, K + 1])
 
 
+# ----------------------------------------------------------------------------- the small levels in one launch
+# The serial levels (fewer than serial_below cells) of a V-cycle, stored one after another in flat
+# arrays (F, X, DIAG per cell; TX, TY, TZ per face) and run in one serial kernel: a launch with
+# ndarray arguments costs ~50-150 us on the CPU, the loops of a level of a few hundred cells a few
+# us, so for a small grid the per-level launches were the whole V-cycle. Packed level q occupies
+# cells meta[q, 6] + (i ny + j) nz + k and x-faces meta[q, 7] + (i ny + j) nz + k (i <= nx),
+# y-faces meta[q, 8] + (i (ny + 1) + j) nz + k, z-faces meta[q, 9] + (i ny + j)(nz + 1) + k;
+# meta[q, 0:3] = (nx, ny, nz), meta[q, 3:6] = the ratio to level q + 1. The arithmetic is that of
+# _mg_down, _mg_coarsest, _mg_up and _coarsen_coeffs operation for operation (the same bits:
+# tests/validation/test_poisson.py compares the two paths).
+_MI = ti.types.ndarray(dtype=ti.i32, ndim=2)
+_NMETA = 10
+
+
+@ti.func
+def _meta(meta: ti.template(), q):
+    return ti.Vector([meta[q, c] for c in ti.static(range(_NMETA))], ti.i32)
+
+
+@ti.func
+def _plap(TX: ti.template(), TY: ti.template(), TZ: ti.template(), DIAG: ti.template(),
+          X: ti.template(), m, i, j, k, per):
+    """_lap on packed level m (meta row): the same terms in the same order."""
+    nx, ny, nz, oc, ox, oy, oz = m[0], m[1], m[2], m[6], m[7], m[8], m[9]
+    c = oc + (i * ny + j) * nz + k
+    s = DIAG[c] * X[c]
+    if i > 0:
+        s -= TX[ox + (i * ny + j) * nz + k] * X[c - ny * nz]
+    elif per[0]:
+        s -= TX[ox + j * nz + k] * X[oc + ((nx - 1) * ny + j) * nz + k]
+    if i < nx - 1:
+        s -= TX[ox + ((i + 1) * ny + j) * nz + k] * X[c + ny * nz]
+    elif per[0]:
+        s -= TX[ox + (nx * ny + j) * nz + k] * X[oc + j * nz + k]
+    if j > 0:
+        s -= TY[oy + (i * (ny + 1) + j) * nz + k] * X[c - nz]
+    elif per[1]:
+        s -= TY[oy + i * (ny + 1) * nz + k] * X[oc + (i * ny + ny - 1) * nz + k]
+    if j < ny - 1:
+        s -= TY[oy + (i * (ny + 1) + j + 1) * nz + k] * X[c + nz]
+    elif per[1]:
+        s -= TY[oy + (i * (ny + 1) + ny) * nz + k] * X[oc + i * ny * nz + k]
+    if k > 0:
+        s -= TZ[oz + (i * ny + j) * (nz + 1) + k] * X[c - 1]
+    if k < nz - 1:
+        s -= TZ[oz + (i * ny + j) * (nz + 1) + k + 1] * X[c + 1]
+    return s
+
+
+@ti.func
+def _pgs_colour(F: ti.template(), TX: ti.template(), TY: ti.template(), TZ: ti.template(),
+                DIAG: ti.template(), X: ti.template(), m, colour, per):
+    """_gs_colour on packed level m."""
+    nx, ny, nz, oc = m[0], m[1], m[2], m[6]
+    for ij in range(nx * ny):
+        i, j = ij // ny, ij % ny
+        k0 = (i + j + colour) % 2
+        for kh in range((nz - k0 + 1) // 2):
+            k = k0 + 2 * kh
+            c = oc + (i * ny + j) * nz + k
+            X[c] += (F[c] - _plap(TX, TY, TZ, DIAG, X, m, i, j, k, per)) / DIAG[c]
+
+
+@ti.kernel
+def _mg_pack(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, meta: _MI, TX: _A1, TY: _A1, TZ: _A1,
+             DIAG: _A1):
+    """The first serial level's conductances and diagonal into packed level 0.
+    Reads T*, diag; writes TX, TY, TZ, DIAG (level 0)."""
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        m = _meta(meta, 0)
+        nx, ny, nz = m[0], m[1], m[2]
+        for i, j, k in ti.ndrange(nx + 1, ny, nz):
+            TX[m[7] + (i * ny + j) * nz + k] = Tx[i, j, k]
+        for i, j, k in ti.ndrange(nx, ny + 1, nz):
+            TY[m[8] + (i * (ny + 1) + j) * nz + k] = Ty[i, j, k]
+        for i, j, k in ti.ndrange(nx, ny, nz + 1):
+            TZ[m[9] + (i * ny + j) * (nz + 1) + k] = Tz[i, j, k]
+        for i, j, k in ti.ndrange(nx, ny, nz):
+            DIAG[m[6] + (i * ny + j) * nz + k] = diag[i, j, k]
+
+
+@ti.kernel
+def _mg_serial_coarsen(meta: _MI, nlev: ti.i32, inv_scale: float, TX: _A1, TY: _A1, TZ: _A1,
+                       DIAG: _A1):
+    """_coarsen_coeffs for packed levels 1 .. nlev - 1, each from the one above, on one thread.
+    Reads and writes TX, TY, TZ, DIAG."""
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        for q in range(1, nlev):
+            f = _meta(meta, q - 1)
+            m = _meta(meta, q)
+            nx, ny, nz, rx, ry, rz = f[0], f[1], f[2], f[3], f[4], f[5]
+            ncx, ncy, ncz = m[0], m[1], m[2]
+            for I, J, K in ti.ndrange(ncx + 1, ncy, ncz):
+                fi = ti.min(rx * I, nx)
+                s = 0.0
+                for b, c in ti.ndrange(ry, rz):
+                    j, k = ry * J + b, rz * K + c
+                    if j < ny and k < nz:
+                        s += TX[f[7] + (fi * ny + j) * nz + k]
+                TX[m[7] + (I * ncy + J) * ncz + K] = s * inv_scale
+            for I, J, K in ti.ndrange(ncx, ncy + 1, ncz):
+                fj = ti.min(ry * J, ny)
+                s = 0.0
+                for a, c in ti.ndrange(rx, rz):
+                    i, k = rx * I + a, rz * K + c
+                    if i < nx and k < nz:
+                        s += TY[f[8] + (i * (ny + 1) + fj) * nz + k]
+                TY[m[8] + (I * (ncy + 1) + J) * ncz + K] = s * inv_scale
+            for I, J, K in ti.ndrange(ncx, ncy, ncz + 1):
+                fk = ti.min(rz * K, nz)
+                s = 0.0
+                for a, b in ti.ndrange(rx, ry):
+                    i, j = rx * I + a, ry * J + b
+                    if i < nx and j < ny:
+                        s += TZ[f[9] + (i * ny + j) * (nz + 1) + fk]
+                TZ[m[9] + (I * ncy + J) * (ncz + 1) + K] = s * inv_scale
+            for I, J, K in ti.ndrange(ncx, ncy, ncz):
+                DIAG[m[6] + (I * ncy + J) * ncz + K] = (
+                    TX[m[7] + (I * ncy + J) * ncz + K] + TX[m[7] + ((I + 1) * ncy + J) * ncz + K]
+                    + TY[m[8] + (I * (ncy + 1) + J) * ncz + K] + TY[m[8] + (I * (ncy + 1) + J + 1) * ncz + K]
+                    + TZ[m[9] + (I * ncy + J) * (ncz + 1) + K] + TZ[m[9] + (I * ncy + J) * (ncz + 1) + K + 1])
+
+
+@ti.kernel
+def _mg_serial_vcycle(f0: _A3, x0: _A3, meta: _MI, nlev: ti.i32, per: _PER, sweeps: ti.i32,
+                      coarse_sweeps: ti.i32, F: _A1, X: _A1, TX: _A1, TY: _A1, TZ: _A1, DIAG: _A1):
+    """The V-cycle below (and including) the first serial level, in one launch: f0 (that level's
+    rhs) into packed level 0; then phases ph = 0 .. 2 nlev - 2 on level q = ph going down and
+    back up: on each level but the last, what _mg_down does (x = 0, `sweeps` (red, black) pairs,
+    restriction); on the last, _mg_coarsest (x = 0, `coarse_sweeps` (red, black) pairs, as many
+    (black, red)); back up, _mg_up (prolongation, `sweeps` (black, red) pairs); then packed level
+    0's correction into x0. One Gauss-Seidel body serves every phase (a smaller kernel to compile;
+    within one colour the cell order does not change the bits). Reads f0, meta, TX, TY, TZ, DIAG;
+    writes F, X, x0."""
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        m0 = _meta(meta, 0)
+        for i, j, k in ti.ndrange(m0[0], m0[1], m0[2]):
+            F[m0[6] + (i * m0[1] + j) * m0[2] + k] = f0[i, j, k]
+        for ph in range(2 * nlev - 1):
+            q = ti.select(ph < nlev, ph, 2 * nlev - 2 - ph)
+            m = _meta(meta, q)
+            nx, ny, nz, rx, ry, rz = m[0], m[1], m[2], m[3], m[4], m[5]
+            if ph < nlev:  # down, or the coarsest level: zero start
+                for c in range(nx * ny * nz):
+                    X[m[6] + c] = 0.0
+            else:  # up: x_c += x of the parent (piecewise-constant prolongation)
+                mc = _meta(meta, q + 1)
+                for ij in range(nx * ny):
+                    i, j = ij // ny, ij % ny
+                    for k in range(nz):
+                        X[m[6] + (i * ny + j) * nz + k] += X[mc[6] + ((i // rx) * mc[1] + j // ry) * mc[2] + k // rz]
+            pairs = ti.select(ph == nlev - 1, 2 * coarse_sweeps, sweeps)
+            for h in range(pairs):
+                for cc in range(2):
+                    colour = cc
+                    if ph > nlev - 1 or (ph == nlev - 1 and h >= coarse_sweeps):
+                        colour = 1 - cc
+                    _pgs_colour(F, TX, TY, TZ, DIAG, X, m, colour, per)
+            if ph < nlev - 1:  # restriction: f of the coarse cell = sum of its children's residuals
+                mc = _meta(meta, q + 1)
+                ncx, ncy, ncz = mc[0], mc[1], mc[2]
+                for IJ in range(ncx * ncy):
+                    I, J = IJ // ncy, IJ % ncy
+                    for K in range(ncz):
+                        s = 0.0
+                        for a in range(rx):
+                            for b in range(ry):
+                                for c in range(rz):
+                                    i, j, k = rx * I + a, ry * J + b, rz * K + c
+                                    if i < nx and j < ny and k < nz:
+                                        s += (F[m[6] + (i * ny + j) * nz + k]
+                                              - _plap(TX, TY, TZ, DIAG, X, m, i, j, k, per))
+                        F[mc[6] + (I * ncy + J) * ncz + K] = s
+        for i, j, k in ti.ndrange(m0[0], m0[1], m0[2]):
+            x0[i, j, k] = X[m0[6] + (i * m0[1] + j) * m0[2] + k]
+
+
 # ----------------------------------------------------------------------------- field <-> array
 
 @ti.kernel
@@ -625,13 +814,14 @@ class PressureSolver:
     reuse_coefficients: read a_* only on the first solve and after set_coefficients_changed();
     mg_sweeps: RBGS pairs before and after each coarse correction; coarse_sweeps: pairs on the
     coarsest level; mg_scale: coarse-operator over-correction factor; jacobi_weight: None ->
-    1.0 (a Dirichlet face exists) or 0.9 (all Neumann).
+    1.0 (a Dirichlet face exists) or 0.9 (all Neumann); fuse_serial: run the serial levels
+    in one launch (the same bits; False: a launch per level, kept to test that).
     """
 
     def __init__(self, shape, spacing, bc=None, method: str = "mgpcg", *,
                  reuse_coefficients: bool = False, mg_sweeps: int = 3,
                  coarse_sweeps: int = 8, mg_scale: float = 2.0,
-                 jacobi_weight: float | None = None, periodic=()):
+                 jacobi_weight: float | None = None, periodic=(), fuse_serial: bool = True):
         shape = tuple(int(n) for n in shape)
         spacing = tuple(float(h) for h in spacing)
         if len(shape) != 3 or min(shape) < 1:
@@ -691,7 +881,30 @@ class PressureSolver:
                     break
                 cur = tuple((n + r - 1) // r for n, r in zip(cur, ratio))
                 self._levels.append(_Level(cur, ratio=ratio))
+        # the serial levels in one launch (see _mg_serial_vcycle) when there are two or more
+        first = next((q for q, lev in enumerate(self._levels) if lev.serial), len(self._levels))
+        self._fused_from = first if (fuse_serial and len(self._levels) - first >= 2) else None
+        if self._fused_from is not None:
+            self._pack_arrays(self._levels[first:])
         self._coeffs_valid = False
+
+    def _pack_arrays(self, levels):
+        """meta (offsets, shapes, ratios) and the flat arrays of the packed serial levels."""
+        meta = np.zeros((len(levels), _NMETA), np.int32)
+        oc = ox = oy = oz = 0
+        for q, lev in enumerate(levels):
+            nx, ny, nz = lev.shape
+            ratio = levels[q + 1].ratio if q + 1 < len(levels) else (1, 1, 1)
+            meta[q] = (nx, ny, nz, *ratio, oc, ox, oy, oz)
+            oc += nx * ny * nz
+            ox += (nx + 1) * ny * nz
+            oy += nx * (ny + 1) * nz
+            oz += nx * ny * (nz + 1)
+        self._meta = ti.ndarray(ti.i32, meta.shape)
+        self._meta.from_numpy(meta)
+        self._nfused = len(levels)
+        self._F, self._X, self._DIAG = (ti.ndarray(float, (oc,)) for _ in range(3))
+        self._TX, self._TY, self._TZ = (ti.ndarray(float, (n,)) for n in (ox, oy, oz))
 
     # ------------------------------------------------------------------ public
     @property
@@ -757,9 +970,16 @@ class PressureSolver:
         _load_coeffs(self.a_x, self.a_y, self.a_z, 1.0 / hx ** 2, 1.0 / hy ** 2, 1.0 / hz ** 2,
                      *dflags, self._pv, lev.Tx, lev.Ty, lev.Tz)
         _build_diag(lev.Tx, lev.Ty, lev.Tz, lev.diag)
-        for fine, coarse in zip(self._levels[:-1], self._levels[1:]):
+        last = len(self._levels) if self._fused_from is None else self._fused_from + 1
+        for fine, coarse in zip(self._levels[:last - 1], self._levels[1:last]):
             _coarsen_coeffs(fine.Tx, fine.Ty, fine.Tz, *coarse.ratio, 1.0 / self.mg_scale,
                             coarse.Tx, coarse.Ty, coarse.Tz, coarse.diag)
+        if self._fused_from is not None:
+            top = self._levels[self._fused_from]
+            _mg_pack(top.Tx, top.Ty, top.Tz, top.diag, self._meta, self._TX, self._TY, self._TZ,
+                     self._DIAG)
+            _mg_serial_coarsen(self._meta, self._nfused, 1.0 / self.mg_scale, self._TX, self._TY,
+                               self._TZ, self._DIAG)
         _diag_check(lev.diag, self._scal)
         sc = self._scal.to_numpy()
         if not (sc[_DMIN] > 0.0 and math.isfinite(sc[_SUM])):
@@ -821,13 +1041,18 @@ class PressureSolver:
 
     def _vcycle(self):
         """z = M r: one V-cycle with zero initial guess (level 0: f = r, x = z)."""
-        levels = self._levels
         nu = self.mg_sweeps
+        q0 = self._fused_from
+        levels = self._levels if q0 is None else self._levels[:q0 + 1]
         for fine, coarse in zip(levels[:-1], levels[1:]):
             _mg_down(fine.f, fine.Tx, fine.Ty, fine.Tz, fine.diag, self._pv, *coarse.ratio, nu,
                      fine.serial, fine.x, coarse.f)
         c = levels[-1]
-        _mg_coarsest(c.f, c.Tx, c.Ty, c.Tz, c.diag, self._pv, self.coarse_sweeps, c.x)
+        if q0 is None:
+            _mg_coarsest(c.f, c.Tx, c.Ty, c.Tz, c.diag, self._pv, self.coarse_sweeps, c.x)
+        else:  # the serial levels, c and below, in one launch
+            _mg_serial_vcycle(c.f, c.x, self._meta, self._nfused, self._pv, nu, self.coarse_sweeps,
+                              self._F, self._X, self._TX, self._TY, self._TZ, self._DIAG)
         for fine, coarse in zip(reversed(levels[:-1]), reversed(levels[1:])):
             _mg_up(coarse.x, *coarse.ratio, fine.f, fine.Tx, fine.Ty, fine.Tz, fine.diag, self._pv, nu,
                    fine.serial, fine.x)
