@@ -109,7 +109,7 @@ after another into flat arrays and one serial kernel does their whole part of th
 arithmetic of the per-level kernels operation for operation, so the bits are the same
 (tests/validation/test_poisson.py). A launch with ndarray arguments costs ~50-150 us on the
 CPU from Python, the loops of a level of a few hundred cells a few us: on the U_mf test's 4 x 4
-x 18 grid a V-cycle took ~2.0-2.5 ms in nine launches and takes ~0.2 ms in one, and that
+x 18 grid a V-cycle took ~2.0-2.7 ms in nine launches and takes ~0.2 ms in one, and that
 test's bed preparation 27.4 s -> 19.3 s (benchmarks/RESULTS.md). All loops are parallel over the
 (i, j) columns with a serial inner loop over k: on the CPU this is 3x faster than a 3-D loop
 over ndarray shapes and lets every reduction add one float atomic per column instead of one
