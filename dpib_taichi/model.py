@@ -122,19 +122,27 @@ class Model:
         self.step_index += 1
 
     def advance(self, k: int):
-        """k steps of step(). A model without gas or intruder runs the DEM's steps fused between
-        the reorders (DEM.advance: the same bits, one sweep and one parallel launch fewer per
-        step); the state in between is not a step boundary, so nothing may read it."""
-        if self.gas is not None or self.body is not None or self.fixed:
+        """k steps of step(). Without an intruder (whose kicks sit between the bead kicks) and
+        with moving beads, the DEM steps between two events (a reorder, a flow step, the end)
+        run fused (DEM.advance: the same bits, one sweep and one parallel launch fewer per
+        step); a flow step reads the beads only at a step boundary, where each fused run
+        ends, and the gas force it leaves (f_ext) is held over its substeps either way. The
+        state inside a fused run is not a step boundary, so nothing may read it."""
+        if self.body is not None or self.fixed:
             for _ in range(k):
                 self.step()
             return
         end = self.step_index + k
         r = self.reorder_steps
+        gas = self.gas is not None
         while self.step_index < end:
             s = self.step_index
             self._reorder_if_due()
             stop = min(end, (s // r + 1) * r) if r else end
+            if gas:
+                if s % self.n_sub == 0:
+                    self.flow_step()
+                stop = min(stop, (s // self.n_sub + 1) * self.n_sub)
             self.dem.advance(self.dt, stop - s)
             self.step_index = stop
 

@@ -1,0 +1,82 @@
+"""Model.advance with gas: the DEM steps between flow steps run fused (DEM.advance), the same bits
+as one Model.step() after another.
+
+Reference: step() is the definition of a step (model.py's step order); advance(k) must give the
+same state bit for bit (DEM.advance takes each step's first half kick and drift in the previous
+step's force kernel with the same arithmetic; a flow step reads the beads only at a step
+boundary). On one thread, in a process of its own: with two threads the gas's float-atomic
+sums (voidage, drag spreading, the pressure solve's dot products) may add in another order
+from run to run.
+"""
+import os
+import subprocess
+import sys
+
+SCRIPT = r'''
+import sys
+import numpy as np
+from dpib_taichi import backend
+backend.init("cpu", "f64", 1)
+from dpib_taichi.model import build
+from dpib_taichi.scene.load import load_scene
+
+scene = load_scene(sys.argv[1], [], place=True)
+m = build(scene)
+assert m.gas is not None and m.body is None and m.n_sub > 1, m.n_sub
+m.reorder_steps = 7  # reorders inside and at the ends of the fused runs
+steps = 5 * m.n_sub + 3
+runs = []
+for fused in (False, True):
+    m.start()
+    b0 = m.dem.builds
+    if fused:
+        for k in (1, m.n_sub - 1, 2 * m.n_sub + 5, steps - 3 * m.n_sub - 5):
+            m.advance(k)
+    else:
+        for _ in range(steps):
+            m.step()
+    assert m.step_index == steps
+    st = m.state()
+    runs.append((m.dem.builds - b0, {k: st[k] for k in ("x", "v", "w", "f", "t", "vp", "wp", "f_ext",
+                                                        "hist_dt", "gas_u", "gas_w", "gas_p", "gas_eps")}))
+(b_step, a), (b_fused, b) = runs
+assert b_step == b_fused >= 2, (b_step, b_fused)
+for k in a:
+    assert np.array_equal(a[k], b[k]), k
+print(f"ok {steps} steps, n_sub {m.n_sub}, {b_step} builds, max bead speed {np.abs(a['v']).max():.3g} m/s")
+'''
+
+SCENE = """
+name = "fused_gas"
+[domain]
+size = [0.004, 0.004, 0.012]
+walls = ["x-", "x+", "y-", "y+", "z-"]
+[particles]
+diameter = 5e-4
+diameter_std = 2e-5
+density = 2500.0
+count = 200
+seed = 4
+[contact]
+k_n = 100.0
+e_n = 0.9
+e_t = 0.33
+friction = 0.1
+[fluid]
+density = 1.2
+viscosity = 1.8e-5
+cells = [2, 2, 6]
+inflow_velocity = 0.3
+[time]
+end = 0.01
+dem_steps_per_collision = 10
+"""
+
+
+def test_advance_with_gas_gives_the_bits_of_single_steps(tmp_path):
+    scene = tmp_path / "fused_gas.toml"
+    scene.write_text(SCENE)
+    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
+    p = subprocess.run([sys.executable, "-c", SCRIPT, str(scene)], capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "ok" in p.stdout
