@@ -278,3 +278,60 @@ def test_fused_serial_levels_equal_the_level_by_level_vcycle(shape, bc, periodic
         z[fuse] = s._z.to_numpy()
     assert np.abs(z[True]).max() > 0.0
     assert np.array_equal(z[True], z[False])
+
+
+@pytest.mark.parametrize("shape, bc, periodic", [
+    ((4, 4, 18), TOP_DIRICHLET, (0, 1)),                              # the U_mf test's grid
+    ((12, 9, 10), {}, ()),                                            # all Neumann, odd sizes
+    ((6, 5, 3), {"x-": ("dirichlet", 1.5), "y+": ("dirichlet", -0.5)}, ()),  # nonzero values
+])
+def test_whole_solve_in_one_launch_equals_the_per_kernel_solve(shape, bc, periodic):
+    """On a grid whose every level is serial, solve() runs in one kernel (pressure._whole_solve:
+    the coefficients' diagonal and packed levels, the norms, every CG step and V-cycle, the
+    host's convergence checks and restarts) instead of ~4 launches per iteration. Reference:
+    the per-kernel solve (whole_solve=False) of the same problem; both paths run the same funcs
+    on one thread (a small grid's kernels are serial), so p, the iteration count and the
+    residual must agree bit for bit (tolerance zero), for MGPCG and Jacobi-PCG, a second solve
+    with reused coefficients, a solve stopped by max_iter (SolverNotConverged with the same
+    count and residual), coefficients that leave a cell without conductance (the same
+    ValueError) and a non-finite rhs (SolverNotConverged, NaN)."""
+    rng = np.random.default_rng(7)
+    nx, ny, nz = shape
+    a = [0.5 + rng.random((nx + 1, ny, nz)), 0.5 + rng.random((nx, ny + 1, nz)),
+         0.5 + rng.random((nx, ny, nz + 1))]
+    b, p0 = rng.standard_normal(shape), rng.standard_normal(shape)
+    out = {}
+    for whole in (True, False):
+        s = PressureSolver(shape, (0.01, 0.012, 0.009), bc=bc, method="mgpcg", periodic=periodic,
+                           whole_solve=whole, reuse_coefficients=True)
+        assert s._whole == whole and s._fused_from == 0
+        got = []
+        for method in ("mgpcg", "cg"):
+            _fill(s, a, b, p0)
+            s.set_coefficients_changed()
+            got.append((s.solve(tol=1e-10, max_iter=500, method=method), s.p.to_numpy()))
+            s.p.from_numpy(p0)
+            s.b.from_numpy(0.5 * b)  # the coefficients are reused
+            got.append((s.solve(tol=1e-10, max_iter=500, method=method), s.p.to_numpy()))
+            s.p.from_numpy(p0)
+            with pytest.raises(SolverNotConverged) as info:
+                s.solve(tol=1e-12, max_iter=3, check_every=2, method=method)
+            got.append(((info.value.iterations, info.value.residual), s.p.to_numpy()))
+        s.b.from_numpy(np.full(shape, np.nan))
+        with pytest.raises(SolverNotConverged) as info:
+            s.solve(tol=1e-10, max_iter=500)
+        assert info.value.iterations == 0 and np.isnan(info.value.residual)
+        bad = [a[0].copy(), np.zeros_like(a[1]), np.zeros_like(a[2])]
+        bad[0][:] = 0.0
+        s.set_coefficients_changed()
+        s.a_x.from_numpy(bad[0]), s.a_y.from_numpy(bad[1]), s.a_z.from_numpy(bad[2])
+        with pytest.raises(ValueError, match="positive, finite sum") as info:
+            s.solve(tol=1e-10, max_iter=500)
+        got.append((str(info.value), None))
+        out[whole] = got
+    assert len(out[True]) == len(out[False]) == 7
+    for (r1, p1), (r2, p2) in zip(out[True], out[False]):
+        assert r1 == r2
+        if p1 is not None:
+            assert np.array_equal(p1, p2)
+    assert out[True][0][0][0] > 3  # a solve of several iterations (not vacuous)

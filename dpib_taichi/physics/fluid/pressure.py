@@ -110,15 +110,21 @@ arithmetic of the per-level kernels operation for operation, so the bits are the
 (tests/validation/test_poisson.py). A launch with ndarray arguments costs ~50-150 us on the
 CPU from Python, the loops of a level of a few hundred cells a few us: on the U_mf test's 4 x 4
 x 18 grid a V-cycle took ~2.0-2.7 ms in nine launches and takes ~0.2 ms in one, and that
-test's bed preparation 27.4 s -> 19.3 s (benchmarks/RESULTS.md). All loops are parallel over the
+test's bed preparation 27.4 s -> 19.3 s (benchmarks/RESULTS.md). When every level is serial (a fine grid
+below 4096 cells) and on the CPU, a cg or mgpcg ``solve`` is one launch after the loads of
+the coefficients and the rhs (``whole_solve``, default on; _whole_solve): the same funcs as the
+per-kernel path, the host's convergence checks done in the kernel in f64, so the same bits
+(test_poisson.py); on the U_mf grid an MGPCG solve of 10 iterations took 17.7 ms and takes
+4.0 ms, a flow step of that test 20.6 ms -> 7.4 ms. A small grid's per-kernel loops run on one
+thread too, so its reductions add in one order. All loops are parallel over the
 (i, j) columns with a serial inner loop over k: on the CPU this is 3x faster than a 3-D loop
 over ndarray shapes and lets every reduction add one float atomic per column instead of one
 per cell (20x faster). On a GPU this gives nx * ny threads per loop (900 for the paper's
 30 x 30 x 60 grid); acceptable at that size, where launch latency dominates anyway.
 
-Determinism: the dot products and norms are float atomic reductions (one atomic per column),
-so CG's alpha and beta, and with them the iterates, can differ in the last bits between runs
-and thread counts. Jacobi and the multigrid sweeps themselves are gather-only and
+Determinism: on grids of 4096 cells or more the dot products and norms are float atomic
+reductions (one atomic per column), so CG's alpha and beta, and with them the iterates, can
+differ in the last bits between runs and thread counts (smaller grids: one thread, one order). Jacobi and the multigrid sweeps themselves are gather-only and
 deterministic.
 """
 
@@ -218,10 +224,11 @@ def _zero(x: ti.template(), serial: ti.template()):
 
 
 @ti.func
-def _project_mean_zero(scal: ti.template(), x: ti.template()):
+def _project_mean_zero(scal: ti.template(), x: ti.template(), serial: ti.template()):
     """x <- x - mean(x); scal[_SUM] is scratch (float atomics, one per column)."""
     nx, ny, nz = x.shape[0], x.shape[1], x.shape[2]
     scal[_SUM] = 0.0
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
@@ -229,6 +236,7 @@ def _project_mean_zero(scal: ti.template(), x: ti.template()):
             s += x[i, j, k]
         scal[_SUM] += s
     scal[_SUM] = scal[_SUM] / (nx * ny * nz)
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         for k in range(nz):
@@ -257,11 +265,11 @@ def _copy(src: _A3, dst: _A3):
             dst[i, j, k] = src[i, j, k]
 
 
-@ti.kernel
-def _build_diag(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3):
-    """D_c = sum of the six face conductances of c (boundary faces: 2a/h^2 or 0).
-    Reads Tx, Ty, Tz; writes diag."""
+@ti.func
+def _build_diag_f(Tx: ti.template(), Ty: ti.template(), Tz: ti.template(), diag: ti.template(),
+                  serial: ti.template()):
     nx, ny, nz = diag.shape[0], diag.shape[1], diag.shape[2]
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         for k in range(nz):
@@ -270,12 +278,18 @@ def _build_diag(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3):
 
 
 @ti.kernel
-def _diag_check(diag: _A3, scal: _A1):
-    """scal[_DMIN] = min D_c, scal[_SUM] = sum D_c (NaN/inf propagate into the sum).
-    Reads diag; writes scal[_DMIN], scal[_SUM]."""
+def _build_diag(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, serial: ti.template()):
+    """D_c = sum of the six face conductances of c (boundary faces: 2a/h^2 or 0).
+    Reads Tx, Ty, Tz; writes diag."""
+    _build_diag_f(Tx, Ty, Tz, diag, serial)
+
+
+@ti.func
+def _diag_check_f(diag: ti.template(), scal: ti.template(), serial: ti.template()):
     nx, ny, nz = diag.shape[0], diag.shape[1], diag.shape[2]
     scal[_DMIN] = diag[0, 0, 0]
     scal[_SUM] = 0.0
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
@@ -288,17 +302,24 @@ def _diag_check(diag: _A3, scal: _A1):
 
 
 @ti.kernel
-def _mean_zero(scal: _A1, x: _A3):
-    """x <- x - mean(x) (projection onto the complement of the constants).
-    Reads and writes x; scal[_SUM] is scratch."""
-    _project_mean_zero(scal, x)
+def _diag_check(diag: _A3, scal: _A1, serial: ti.template()):
+    """scal[_DMIN] = min D_c, scal[_SUM] = sum D_c (NaN/inf propagate into the sum).
+    Reads diag; writes scal[_DMIN], scal[_SUM]."""
+    _diag_check_f(diag, scal, serial)
 
 
 @ti.kernel
-def _norm2(x: _A3, slot: ti.i32, scal: _A1):
-    """scal[slot] = sum x^2. Reads x; writes scal[slot]."""
+def _mean_zero(scal: _A1, x: _A3, serial: ti.template()):
+    """x <- x - mean(x) (projection onto the complement of the constants).
+    Reads and writes x; scal[_SUM] is scratch."""
+    _project_mean_zero(scal, x, serial)
+
+
+@ti.func
+def _norm2_f(x: ti.template(), slot, scal: ti.template(), serial: ti.template()):
     nx, ny, nz = x.shape[0], x.shape[1], x.shape[2]
     scal[slot] = 0.0
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
@@ -308,10 +329,18 @@ def _norm2(x: _A3, slot: ti.i32, scal: _A1):
 
 
 @ti.kernel
-def _residual(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, r: _A3, scal: _A1):
-    """r = f - L x, scal[_RR] = ||r||^2. Reads f, x, T*, diag; writes r, scal[_RR]."""
+def _norm2(x: _A3, slot: ti.i32, scal: _A1, serial: ti.template()):
+    """scal[slot] = sum x^2. Reads x; writes scal[slot]."""
+    _norm2_f(x, slot, scal, serial)
+
+
+@ti.func
+def _residual_f(f: ti.template(), x: ti.template(), Tx: ti.template(), Ty: ti.template(),
+                Tz: ti.template(), diag: ti.template(), per, r: ti.template(), scal: ti.template(),
+                serial: ti.template()):
     nx, ny, nz = x.shape[0], x.shape[1], x.shape[2]
     scal[_RR] = 0.0
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
@@ -320,6 +349,13 @@ def _residual(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, r
             r[i, j, k] = v
             s += v * v
         scal[_RR] += s
+
+
+@ti.kernel
+def _residual(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, r: _A3, scal: _A1,
+              serial: ti.template()):
+    """r = f - L x, scal[_RR] = ||r||^2. Reads f, x, T*, diag; writes r, scal[_RR]."""
+    _residual_f(f, x, Tx, Ty, Tz, diag, per, r, scal, serial)
 
 
 # ----------------------------------------------------------------------------- Jacobi
@@ -349,14 +385,13 @@ def _jacobi_pair(f: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, w: flo
 
 # ----------------------------------------------------------------------------- CG pieces
 
-@ti.kernel
-def _cg_step(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, d: _A3, q: _A3, x: _A3, r: _A3,
-             scal: _A1):
-    """The CG step along d: q = L d, alpha = (r.z) / (d.q) (0 if d.q = 0), x += alpha d,
-    r -= alpha q, scal[_RR] = ||r||^2.
-    Reads T*, diag, d, scal[_RZ]; writes q, x, r, scal[_DQ, _ALPHA, _RR]."""
+@ti.func
+def _cg_step_f(Tx: ti.template(), Ty: ti.template(), Tz: ti.template(), diag: ti.template(), per,
+               d: ti.template(), q: ti.template(), x: ti.template(), r: ti.template(),
+               scal: ti.template(), serial: ti.template()):
     nx, ny, nz = x.shape[0], x.shape[1], x.shape[2]
     scal[_DQ] = 0.0
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
@@ -369,6 +404,7 @@ def _cg_step(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, d: _A3, q: _A3, x:
     if scal[_DQ] != 0.0:
         scal[_ALPHA] = scal[_RZ] / scal[_DQ]
     scal[_RR] = 0.0
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
@@ -381,21 +417,29 @@ def _cg_step(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, d: _A3, q: _A3, x:
 
 
 @ti.kernel
-def _cg_direction(diag: _A3, r: _A3, restart: ti.i32, jacobi: ti.template(),
-                  project: ti.template(), z: _A3, d: _A3, scal: _A1):
-    """Preconditioned residual and new direction. If jacobi: z = r / D (else z was written by
-    the V-cycle); if project: z <- z - mean(z) (all-Neumann). (r.z)_new = r . z,
-    beta = (r.z)_new / (r.z)_old (0 on restart), d = z + beta d, (r.z)_old = (r.z)_new.
-    Reads diag, r, scal[_RZ]; writes z, d, scal[_RZN, _BETA, _RZ]."""
+def _cg_step(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, d: _A3, q: _A3, x: _A3, r: _A3,
+             scal: _A1, serial: ti.template()):
+    """The CG step along d: q = L d, alpha = (r.z) / (d.q) (0 if d.q = 0), x += alpha d,
+    r -= alpha q, scal[_RR] = ||r||^2.
+    Reads T*, diag, d, scal[_RZ]; writes q, x, r, scal[_DQ, _ALPHA, _RR]."""
+    _cg_step_f(Tx, Ty, Tz, diag, per, d, q, x, r, scal, serial)
+
+
+@ti.func
+def _cg_direction_f(diag: ti.template(), r: ti.template(), restart, jacobi: ti.template(),
+                    project: ti.template(), z: ti.template(), d: ti.template(), scal: ti.template(),
+                    serial: ti.template()):
     nx, ny, nz = r.shape[0], r.shape[1], r.shape[2]
     if ti.static(jacobi):
+        ti.loop_config(serialize=serial)
         for ij in range(nx * ny):
             i, j = ij // ny, ij % ny
             for k in range(nz):
                 z[i, j, k] = r[i, j, k] / diag[i, j, k]
     if ti.static(project):
-        _project_mean_zero(scal, z)
+        _project_mean_zero(scal, z, serial)
     scal[_RZN] = 0.0
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
@@ -405,11 +449,22 @@ def _cg_direction(diag: _A3, r: _A3, restart: ti.i32, jacobi: ti.template(),
     scal[_BETA] = 0.0
     if restart == 0 and scal[_RZ] != 0.0:
         scal[_BETA] = scal[_RZN] / scal[_RZ]
+    ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         for k in range(nz):
             d[i, j, k] = z[i, j, k] + scal[_BETA] * d[i, j, k]
     scal[_RZ] = scal[_RZN]
+
+
+@ti.kernel
+def _cg_direction(diag: _A3, r: _A3, restart: ti.i32, jacobi: ti.template(),
+                  project: ti.template(), z: _A3, d: _A3, scal: _A1, serial: ti.template()):
+    """Preconditioned residual and new direction. If jacobi: z = r / D (else z was written by
+    the V-cycle); if project: z <- z - mean(z) (all-Neumann). (r.z)_new = r . z,
+    beta = (r.z)_new / (r.z)_old (0 on restart), d = z + beta d, (r.z)_old = (r.z)_new.
+    Reads diag, r, scal[_RZ]; writes z, d, scal[_RZN, _BETA, _RZ]."""
+    _cg_direction_f(diag, r, restart, jacobi, project, z, d, scal, serial)
 
 
 # ----------------------------------------------------------------------------- multigrid pieces
@@ -579,11 +634,10 @@ def _pgs_colour(F: ti.template(), TX: ti.template(), TY: ti.template(), TZ: ti.t
             X[c] += (F[c] - _plap(TX, TY, TZ, DIAG, X, m, i, j, k, per)) / DIAG[c]
 
 
-@ti.kernel
-def _mg_pack(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, meta: _MI, TX: _A1, TY: _A1, TZ: _A1,
-             DIAG: _A1):
-    """The first serial level's conductances and diagonal into packed level 0.
-    Reads T*, diag; writes TX, TY, TZ, DIAG (level 0)."""
+@ti.func
+def _mg_pack_f(Tx: ti.template(), Ty: ti.template(), Tz: ti.template(), diag: ti.template(),
+               meta: ti.template(), TX: ti.template(), TY: ti.template(), TZ: ti.template(),
+               DIAG: ti.template()):
     ti.loop_config(serialize=True)
     for _ in range(1):
         m = _meta(meta, 0)
@@ -599,10 +653,16 @@ def _mg_pack(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, meta: _MI, TX: _A1, TY: _A1, 
 
 
 @ti.kernel
-def _mg_serial_coarsen(meta: _MI, nlev: ti.i32, inv_scale: float, TX: _A1, TY: _A1, TZ: _A1,
-                       DIAG: _A1):
-    """_coarsen_coeffs for packed levels 1 .. nlev - 1, each from the one above, on one thread.
-    Reads and writes TX, TY, TZ, DIAG."""
+def _mg_pack(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, meta: _MI, TX: _A1, TY: _A1, TZ: _A1,
+             DIAG: _A1):
+    """The first serial level's conductances and diagonal into packed level 0.
+    Reads T*, diag; writes TX, TY, TZ, DIAG (level 0)."""
+    _mg_pack_f(Tx, Ty, Tz, diag, meta, TX, TY, TZ, DIAG)
+
+
+@ti.func
+def _mg_serial_coarsen_f(meta: ti.template(), nlev, inv_scale, TX: ti.template(), TY: ti.template(),
+                         TZ: ti.template(), DIAG: ti.template()):
     ti.loop_config(serialize=True)
     for _ in range(1):
         for q in range(1, nlev):
@@ -642,6 +702,14 @@ def _mg_serial_coarsen(meta: _MI, nlev: ti.i32, inv_scale: float, TX: _A1, TY: _
 
 
 @ti.kernel
+def _mg_serial_coarsen(meta: _MI, nlev: ti.i32, inv_scale: float, TX: _A1, TY: _A1, TZ: _A1,
+                       DIAG: _A1):
+    """_coarsen_coeffs for packed levels 1 .. nlev - 1, each from the one above, on one thread.
+    Reads and writes TX, TY, TZ, DIAG."""
+    _mg_serial_coarsen_f(meta, nlev, inv_scale, TX, TY, TZ, DIAG)
+
+
+@ti.kernel
 def _mg_serial_vcycle(f0: _A3, x0: _A3, meta: _MI, nlev: ti.i32, per: _PER, sweeps: ti.i32,
                       coarse_sweeps: ti.i32, F: _A1, X: _A1, TX: _A1, TY: _A1, TZ: _A1, DIAG: _A1):
     """The V-cycle below (and including) the first serial level, in one launch: f0 (that level's
@@ -652,6 +720,13 @@ def _mg_serial_vcycle(f0: _A3, x0: _A3, meta: _MI, nlev: ti.i32, per: _PER, swee
     0's correction into x0. One Gauss-Seidel body serves every phase (a smaller kernel to compile;
     within one colour the cell order does not change the bits). Reads f0, meta, TX, TY, TZ, DIAG;
     writes F, X, x0."""
+    _mg_serial_vcycle_f(f0, x0, meta, nlev, per, sweeps, coarse_sweeps, F, X, TX, TY, TZ, DIAG)
+
+
+@ti.func
+def _mg_serial_vcycle_f(f0: ti.template(), x0: ti.template(), meta: ti.template(), nlev, per, sweeps,
+                        coarse_sweeps, F: ti.template(), X: ti.template(), TX: ti.template(),
+                        TY: ti.template(), TZ: ti.template(), DIAG: ti.template()):
     ti.loop_config(serialize=True)
     for _ in range(1):
         m0 = _meta(meta, 0)
@@ -694,6 +769,112 @@ def _mg_serial_vcycle(f0: _A3, x0: _A3, meta: _MI, nlev: ti.i32, per: _PER, swee
                         F[mc[6] + (I * ncy + J) * ncz + K] = s
         for i, j, k in ti.ndrange(m0[0], m0[1], m0[2]):
             x0[i, j, k] = X[m0[6] + (i * m0[1] + j) * m0[2] + k]
+
+
+# ----------------------------------------------------------------------------- a small grid's solve in one launch
+# When every level is serial (fewer than serial_below cells on the fine grid), the whole CG solve
+# (after the rhs is loaded) runs in one serial kernel: the diagonal and the packed levels'
+# coefficients, the norms, every CG step and V-cycle and the convergence checks the host would do.
+# The same funcs as the per-kernel path, so the same arithmetic in the same order; the host's
+# tests (sqrt(max(rr, 0) / ff) in f64, finite or not, <= tol) repeated in f64. Out: _out64.
+_A1D = ti.types.ndarray(dtype=ti.f64, ndim=1)
+_ITERS, _REL, _STATUS = range(3)  # _out64 slots; status 0 solved, 1 bad coefficients, 2 rhs not finite
+_TRUE, _START, _STEP, _DONE = range(4)  # phases of _whole_solve's CG loop
+
+
+@ti.func
+def _finite(v):
+    return v - v == 0.0  # NaN and +-inf give NaN (strict IEEE on the CPU)
+
+
+@ti.func
+def _rel_of(rr, ff):
+    """sqrt(max(rr, 0) / ff) in f64, as math.sqrt(max(float(rr), 0.0) / ff) (NaN stays NaN)."""
+    v = ti.cast(rr, ti.f64)
+    if 0.0 > v:
+        v = ti.cast(0.0, ti.f64)
+    return ti.sqrt(v / ff)
+
+
+@ti.kernel
+def _whole_solve(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, r: _A3, z: _A3,
+                 d: _A3, q: _A3, scal: _A1, meta: _MI, nlev: ti.i32, F: _A1, X: _A1, TX: _A1,
+                 TY: _A1, TZ: _A1, DIAG: _A1, coeffs: ti.i32, inv_scale: float, sweeps: ti.i32,
+                 coarse_sweeps: ti.i32, tol: ti.f64, max_iter: ti.i32, check_every: ti.i32,
+                 out: _A1D, mg: ti.template(), pack: ti.template(), singular: ti.template()):
+    """PressureSolver._solve_cg (mg: MGPCG, else Jacobi-PCG) with what solve() does around it,
+    on one thread: with coeffs, the diagonal (and with pack the packed levels) from T* and the
+    check of the diagonal; the mean-zero projections of an all-Neumann problem; ||f||^2; the
+    CG loop with a check of the recursive residual every check_every steps and restarts from
+    the true residual. x holds the warm start and gets the solution (not yet in p).
+    Reads f, T*, meta; reads and writes x; writes diag, r, z, d, q, scal, F, X, TX, TY, TZ, DIAG
+    (pack), out."""
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        status = 0
+        it = 0
+        rel = ti.cast(0.0, ti.f64)
+        if coeffs:
+            _build_diag_f(Tx, Ty, Tz, diag, True)
+            if ti.static(pack):
+                _mg_pack_f(Tx, Ty, Tz, diag, meta, TX, TY, TZ, DIAG)
+                _mg_serial_coarsen_f(meta, nlev, inv_scale, TX, TY, TZ, DIAG)
+            _diag_check_f(diag, scal, True)
+            if not (scal[_DMIN] > 0.0 and _finite(scal[_SUM])):
+                status = 1
+        if status == 0:
+            if ti.static(singular):
+                _project_mean_zero(scal, f, True)
+                _project_mean_zero(scal, x, True)
+            _norm2_f(f, _FF, scal, True)
+            ff = ti.cast(scal[_FF], ti.f64)
+            if ff == 0.0:
+                for c in range(x.shape[0] * x.shape[1] * x.shape[2]):
+                    x[c // (x.shape[1] * x.shape[2]), (c // x.shape[2]) % x.shape[1], c % x.shape[2]] = 0.0
+            elif not _finite(ff):
+                status = 2
+            else:
+                # PressureSolver._solve_cg's loops as one loop through three phases, so that each
+                # func is inlined once (a kernel half the size to compile): _TRUE the true
+                # residual and the decision to (re)start; _START the restart's preconditioning
+                # and direction; _STEP a CG step, preconditioning and direction, with the check
+                # of the recursive residual after each block of check_every steps
+                phase, first, n, cnt = _TRUE, 1, 0, 0
+                while phase != _DONE:
+                    if phase == _TRUE:
+                        _residual_f(f, x, Tx, Ty, Tz, diag, per, r, scal, True)
+                        rel = _rel_of(scal[_RR], ff)
+                        if first == 0 and not _finite(rel):
+                            phase = _DONE
+                        elif rel > tol and it < max_iter:
+                            phase = _START
+                        else:
+                            phase = _DONE
+                        first = 0
+                    else:
+                        if phase == _STEP:
+                            _cg_step_f(Tx, Ty, Tz, diag, per, d, q, x, r, scal, True)
+                        if ti.static(mg):
+                            _mg_serial_vcycle_f(r, z, meta, nlev, per, sweeps, coarse_sweeps, F, X, TX,
+                                                TY, TZ, DIAG)
+                        _cg_direction_f(diag, r, ti.select(phase == _START, 1, 0), ti.static(not mg),
+                                        singular, z, d, scal, True)
+                        if phase == _START:
+                            phase, n, cnt = _STEP, ti.min(check_every, max_iter - it), 0
+                        else:
+                            cnt += 1
+                            if cnt == n:
+                                it += n
+                                rec = _rel_of(scal[_RR], ff)
+                                if not _finite(rec) or rec <= tol or it >= max_iter:
+                                    phase = _TRUE
+                                else:
+                                    n, cnt = ti.min(check_every, max_iter - it), 0
+                if ti.static(singular):
+                    _project_mean_zero(scal, x, True)
+        out[_ITERS] = ti.cast(it, ti.f64)
+        out[_REL] = rel
+        out[_STATUS] = ti.cast(status, ti.f64)
 
 
 # ----------------------------------------------------------------------------- field <-> array
@@ -815,13 +996,16 @@ class PressureSolver:
     mg_sweeps: RBGS pairs before and after each coarse correction; coarse_sweeps: pairs on the
     coarsest level; mg_scale: coarse-operator over-correction factor; jacobi_weight: None ->
     1.0 (a Dirichlet face exists) or 0.9 (all Neumann); fuse_serial: run the serial levels
-    in one launch (the same bits; False: a launch per level, kept to test that).
+    in one launch (the same bits; False: a launch per level, kept to test that); whole_solve:
+    on the CPU, when every level is serial, a cg or mgpcg solve in one launch (_whole_solve;
+    the same bits as the per-kernel path; False: that path, kept to test it).
     """
 
     def __init__(self, shape, spacing, bc=None, method: str = "mgpcg", *,
                  reuse_coefficients: bool = False, mg_sweeps: int = 3,
                  coarse_sweeps: int = 8, mg_scale: float = 2.0,
-                 jacobi_weight: float | None = None, periodic=(), fuse_serial: bool = True):
+                 jacobi_weight: float | None = None, periodic=(), fuse_serial: bool = True,
+                 whole_solve: bool = True):
         shape = tuple(int(n) for n in shape)
         spacing = tuple(float(h) for h in spacing)
         if len(shape) != 3 or min(shape) < 1:
@@ -886,6 +1070,18 @@ class PressureSolver:
         self._fused_from = first if (fuse_serial and len(self._levels) - first >= 2) else None
         if self._fused_from is not None:
             self._pack_arrays(self._levels[first:])
+        # the whole solve in one launch: every level serial (and packed, for mgpcg), on the CPU
+        # (the kernel's NaN tests need strict IEEE arithmetic, which the GPU's fast math drops)
+        cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self._whole = bool(whole_solve and cpu and all(lev.serial for lev in self._levels)
+                           and (method == "cg" or self._fused_from == 0))
+        if self._whole:
+            self._out64 = ti.ndarray(ti.f64, (3,))
+            if self._fused_from is None:  # (cg: no packed levels; placeholders, not read)
+                self._meta = ti.ndarray(ti.i32, (1, _NMETA))
+                self._nfused = 0
+                self._F, self._X, self._DIAG, self._TX, self._TY, self._TZ = (
+                    ti.ndarray(float, (1,)) for _ in range(6))
         self._coeffs_valid = False
 
     def _pack_arrays(self, levels):
@@ -935,15 +1131,18 @@ class PressureSolver:
         if check_every is None:
             check_every = {"jacobi": 100, "cg": 10, "mgpcg": 2}[method]
         check_every = max(1, int(check_every))
+        if self._whole and method != "jacobi":
+            return self._solve_whole(tol, max_iter, check_every, method)
         if not (self._coeffs_valid and self.reuse_coefficients):
             self._prepare_coefficients()
         lev = self._levels[0]
+        ser = lev.serial
         g = [self.bc[face][1] for face in FACES]
         _load_rhs(self.b, self.p, lev.Tx, lev.Ty, lev.Tz, *g, self._f, self._x)
         if self.singular:
-            _mean_zero(self._scal, self._f)
-            _mean_zero(self._scal, self._x)
-        _norm2(self._f, _FF, self._scal)
+            _mean_zero(self._scal, self._f, ser)
+            _mean_zero(self._scal, self._x, ser)
+        _norm2(self._f, _FF, self._scal, ser)
         ff = float(self._scal.to_numpy()[_FF])
         if ff == 0.0 or not math.isfinite(ff):
             if not math.isfinite(ff):
@@ -956,20 +1155,55 @@ class PressureSolver:
         else:
             iters, rel = self._solve_cg(tol, max_iter, check_every, ff, method == "mgpcg")
         if self.singular:
-            _mean_zero(self._scal, self._x)
+            _mean_zero(self._scal, self._x, ser)
         _store_p(self._x, self.p)
         if not (rel <= tol):
             raise SolverNotConverged(method, iters, rel, tol)
         return iters, rel
 
     # ------------------------------------------------------------------ internals
-    def _prepare_coefficients(self):
+    def _load_level0_coeffs(self):
         lev = self._levels[0]
         hx, hy, hz = self.spacing
         dflags = [int(self.bc[face][0] == "dirichlet") for face in FACES]
         _load_coeffs(self.a_x, self.a_y, self.a_z, 1.0 / hx ** 2, 1.0 / hy ** 2, 1.0 / hz ** 2,
                      *dflags, self._pv, lev.Tx, lev.Ty, lev.Tz)
-        _build_diag(lev.Tx, lev.Ty, lev.Tz, lev.diag)
+
+    def _bad_diag(self, sc):
+        return ValueError("pressure solver: every cell needs a positive, finite sum of face "
+                          f"coefficients (min {sc[_DMIN]:.3e}, sum {sc[_SUM]:.3e}); "
+                          "a_x, a_y, a_z must be finite and > 0")
+
+    def _solve_whole(self, tol, max_iter, check_every, method):
+        """solve() in one launch (_whole_solve) after the coefficients' and rhs' loads."""
+        lev = self._levels[0]
+        coeffs = not (self._coeffs_valid and self.reuse_coefficients)
+        if coeffs:
+            self._load_level0_coeffs()
+        g = [self.bc[face][1] for face in FACES]
+        _load_rhs(self.b, self.p, lev.Tx, lev.Ty, lev.Tz, *g, self._f, self._x)
+        _whole_solve(self._f, self._x, lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._r, self._z,
+                     self._d, self._q, self._scal, self._meta, self._nfused, self._F, self._X, self._TX,
+                     self._TY, self._TZ, self._DIAG, int(coeffs), 1.0 / self.mg_scale, self.mg_sweeps,
+                     self.coarse_sweeps, float(tol), int(max_iter), int(check_every), self._out64,
+                     method == "mgpcg", self._fused_from == 0, self.singular)
+        iters, rel, status = self._out64.to_numpy()
+        if status == 1:
+            raise self._bad_diag(self._scal.to_numpy())
+        if coeffs:
+            self._coeffs_valid = True
+        if status == 2:
+            raise SolverNotConverged(method, 0, float("nan"), tol)
+        _store_p(self._x, self.p)
+        iters, rel = int(iters), float(rel)
+        if not (rel <= tol):
+            raise SolverNotConverged(method, iters, rel, tol)
+        return iters, rel
+
+    def _prepare_coefficients(self):
+        lev = self._levels[0]
+        self._load_level0_coeffs()
+        _build_diag(lev.Tx, lev.Ty, lev.Tz, lev.diag, lev.serial)
         last = len(self._levels) if self._fused_from is None else self._fused_from + 1
         for fine, coarse in zip(self._levels[:last - 1], self._levels[1:last]):
             _coarsen_coeffs(fine.Tx, fine.Ty, fine.Tz, *coarse.ratio, 1.0 / self.mg_scale,
@@ -980,18 +1214,17 @@ class PressureSolver:
                      self._DIAG)
             _mg_serial_coarsen(self._meta, self._nfused, 1.0 / self.mg_scale, self._TX, self._TY,
                                self._TZ, self._DIAG)
-        _diag_check(lev.diag, self._scal)
+        _diag_check(lev.diag, self._scal, lev.serial)
         sc = self._scal.to_numpy()
         if not (sc[_DMIN] > 0.0 and math.isfinite(sc[_SUM])):
-            raise ValueError("pressure solver: every cell needs a positive, finite sum of face "
-                             f"coefficients (min {sc[_DMIN]:.3e}, sum {sc[_SUM]:.3e}); "
-                             "a_x, a_y, a_z must be finite and > 0")
+            raise self._bad_diag(sc)
         self._coeffs_valid = True
 
     def _true_residual(self, ff):
         """r = f - L x; returns ||r|| / ||f||."""
         lev = self._levels[0]
-        _residual(self._f, self._x, lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._r, self._scal)
+        _residual(self._f, self._x, lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._r, self._scal,
+                  lev.serial)
         return math.sqrt(max(float(self._scal.to_numpy()[_RR]), 0.0) / ff)
 
     def _solve_jacobi(self, tol, max_iter, check_every, ff):
@@ -1005,7 +1238,7 @@ class PressureSolver:
                              self._x, self._z, self._scal)
             it += 2 * ((n + 1) // 2)
             if self.singular:
-                _mean_zero(self._scal, self._x)
+                _mean_zero(self._scal, self._x, lev.serial)
             rel = self._true_residual(ff)
             if not math.isfinite(rel):
                 break
@@ -1020,16 +1253,16 @@ class PressureSolver:
             # (re)start CG from the current x (again only if the recursive residual drifted)
             if mg:
                 self._vcycle()
-            _cg_direction(lev.diag, self._r, 1, not mg, proj, self._z, self._d, self._scal)
+            _cg_direction(lev.diag, self._r, 1, not mg, proj, self._z, self._d, self._scal, lev.serial)
             while it < max_iter:
                 n = min(check_every, max_iter - it)
                 for _ in range(n):
                     _cg_step(lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._d, self._q, self._x,
-                             self._r, self._scal)
+                             self._r, self._scal, lev.serial)
                     if mg:
                         self._vcycle()
                     _cg_direction(lev.diag, self._r, 0, not mg, proj, self._z, self._d,
-                                  self._scal)
+                                  self._scal, lev.serial)
                 it += n
                 rec = math.sqrt(max(float(self._scal.to_numpy()[_RR]), 0.0) / ff)
                 if not math.isfinite(rec) or rec <= tol:
