@@ -96,8 +96,7 @@ class Model:
         from .errors import RunFailure
         from .physics.fluid.pressure import SolverNotConverged
         grid, flow, exch = self.gas
-        grid.eps_old.copy_from(grid.eps)
-        exch.voidage()
+        exch.roll_voidage()  # eps_old <- eps, eps <- the beads' voidage
         exch.couple()
         try:
             if self.ib is not None:
@@ -108,8 +107,7 @@ class Model:
         except SolverNotConverged as exc:
             raise RunFailure(f"{exc} (fluid.tolerance = {flow.tol:g}, fluid.max_iterations = {flow.max_iter}) "
                              f"in the flow step at step {self.step_index}, t = {self.time:.6g} s") from None
-        exch.interpolate()
-        exch.drag_frozen()
+        exch.gas_forces()  # interpolate + drag_frozen
 
     def step(self):
         moves = not self.fixed or self.body is not None  # a fixed bed alone never moves: no DEM work

@@ -212,15 +212,10 @@ class Exchange:
             acc += wt[a][0] * wt[b][1] * wt[c][2] * self._face_gradp(idx[a][0], idx[b][1], idx[c][2], axis)
         return acc
 
-    # ------------------------------------------------------------ kernels
-    @ti.kernel
-    def voidage(self):
-        """Gas volume fraction from the bead volumes (CIC on the cell centres, mirror-folded).
-
-        solid_c = sum_a V_a W_c(a) / V_c;  eps_c = min(1, max(eps_min, 1 - solid_c)).
-        Reads dem.x, dem.radius, dem.n, eps_min; writes solid, n_clamped (cells with
-        1 - solid_c < eps_min), grid.eps. The caller copies eps -> eps_old before.
-        """
+    # ------------------------------------------------------------ per-bead and per-grid pieces
+    # (funcs, so that the fused kernels below run the same arithmetic as the single ones)
+    @ti.func
+    def _voidage_body(self):
         for I in ti.grouped(self.solid):
             self.solid[I] = 0.0
         for a in range(self.dem.n[None]):
@@ -235,6 +230,94 @@ class Exchange:
                 self.n_clamped[None] += 1
             self.grid.eps[I] = ti.min(e, 1.0)
 
+    @ti.func
+    def _interpolate_bead(self, a):
+        x = self.dem.x[a]
+        self.u_p[a] = ti.Vector([self._gather(self.grid.u, x, 0),
+                                 self._gather(self.grid.v, x, 1),
+                                 self._gather(self.grid.w, x, 2)])
+        self.eps_p[a] = self._gather(self.grid.eps, x, CELLS)
+        self.gradp_p[a] = ti.Vector([self._gather_gradp(x, 0),
+                                     self._gather_gradp(x, 1),
+                                     self._gather_gradp(x, 2)])
+
+    @ti.func
+    def _drag_bead(self, a, rho, mu):
+        r = self.dem.radius[a]
+        slip = self.u_p[a] - self.dem.v[a]
+        beta = drag_coefficient(r, rho, mu, self.eps_p[a], slip.norm())
+        fd = beta * slip
+        fp = -(4.0 / 3.0 * math.pi) * r * r * r * self.gradp_p[a]
+        self.beta_p[a] = beta
+        self.f_drag[a] = fd
+        self.f_press[a] = fp
+        self.dem.f_ext[a] = fd + fp
+
+    @ti.func
+    def _drag_frozen_bead(self, a):
+        r = self.dem.radius[a]
+        fd = self.beta_p[a] * (self.u_p[a] - self.dem.v[a])
+        fp = -(4.0 / 3.0 * math.pi) * r * r * r * self.gradp_p[a]
+        self.f_drag[a] = fd
+        self.f_press[a] = fp
+        self.dem.f_ext[a] = fd + fp
+
+    @ti.func
+    def _zero_faces(self):
+        for I in ti.grouped(self.grid.beta_x):
+            self.grid.beta_x[I] = 0.0
+            self.grid.bv_x[I] = 0.0
+        for I in ti.grouped(self.grid.beta_y):
+            self.grid.beta_y[I] = 0.0
+            self.grid.bv_y[I] = 0.0
+        for I in ti.grouped(self.grid.beta_z):
+            self.grid.beta_z[I] = 0.0
+            self.grid.bv_z[I] = 0.0
+
+    @ti.func
+    def _spread_bead(self, a):
+        x = self.dem.x[a]
+        b = self.beta_p[a] * ti.static(1.0 / self.cell_volume)
+        v = self.dem.v[a]
+        self._scatter(self.grid.beta_x, x, 0, b)
+        self._scatter(self.grid.bv_x, x, 0, b * v[0])
+        self._scatter(self.grid.beta_y, x, 1, b)
+        self._scatter(self.grid.bv_y, x, 1, b * v[1])
+        self._scatter(self.grid.beta_z, x, 2, b)
+        self._scatter(self.grid.bv_z, x, 2, b * v[2])
+
+    @ti.func
+    def _periodic_faces(self):
+        for a in ti.static(self.periodic):  # face n of a periodic axis is face 0
+            be = ti.static((self.grid.beta_x, self.grid.beta_y)[a])
+            bv = ti.static((self.grid.bv_x, self.grid.bv_y)[a])
+            n = ti.static(self.shape[a])
+            for I in ti.grouped(be):
+                if I[a] == n:
+                    J = I
+                    J[a] = 0
+                    be[I] = be[J]
+                    bv[I] = bv[J]
+
+    # ------------------------------------------------------------ kernels
+    @ti.kernel
+    def voidage(self):
+        """Gas volume fraction from the bead volumes (CIC on the cell centres, mirror-folded).
+
+        solid_c = sum_a V_a W_c(a) / V_c;  eps_c = min(1, max(eps_min, 1 - solid_c)).
+        Reads dem.x, dem.radius, dem.n, eps_min; writes solid, n_clamped (cells with
+        1 - solid_c < eps_min), grid.eps. See also roll_voidage.
+        """
+        self._voidage_body()
+
+    @ti.kernel
+    def roll_voidage(self):
+        """eps_old <- eps, then voidage() (a flow step's first step, in one launch).
+        Reads grid.eps and what voidage() reads; writes grid.eps_old and what it writes."""
+        for I in ti.grouped(self.grid.eps):
+            self.grid.eps_old[I] = self.grid.eps[I]
+        self._voidage_body()
+
     @ti.kernel
     def interpolate(self):
         """Gas velocity, eps and pressure gradient at each bead (CIC on each node set).
@@ -244,14 +327,7 @@ class Exchange:
         Reads dem.x, dem.n, grid.u, grid.v, grid.w, grid.eps, grid.p; writes u_p, eps_p, gradp_p.
         """
         for a in range(self.dem.n[None]):
-            x = self.dem.x[a]
-            self.u_p[a] = ti.Vector([self._gather(self.grid.u, x, 0),
-                                     self._gather(self.grid.v, x, 1),
-                                     self._gather(self.grid.w, x, 2)])
-            self.eps_p[a] = self._gather(self.grid.eps, x, CELLS)
-            self.gradp_p[a] = ti.Vector([self._gather_gradp(x, 0),
-                                         self._gather_gradp(x, 1),
-                                         self._gather_gradp(x, 2)])
+            self._interpolate_bead(a)
 
     @ti.kernel
     def drag(self):
@@ -264,15 +340,7 @@ class Exchange:
         """
         rho, mu = self.rho_g[None], self.mu_g[None]
         for a in range(self.dem.n[None]):
-            r = self.dem.radius[a]
-            slip = self.u_p[a] - self.dem.v[a]
-            beta = drag_coefficient(r, rho, mu, self.eps_p[a], slip.norm())
-            fd = beta * slip
-            fp = -(4.0 / 3.0 * math.pi) * r * r * r * self.gradp_p[a]
-            self.beta_p[a] = beta
-            self.f_drag[a] = fd
-            self.f_press[a] = fp
-            self.dem.f_ext[a] = fd + fp
+            self._drag_bead(a, rho, mu)
 
     @ti.kernel
     def drag_frozen(self):
@@ -281,12 +349,7 @@ class Exchange:
         Reads beta_p, u_p, gradp_p, dem.v, dem.radius, dem.n; writes f_drag, f_press, dem.f_ext.
         """
         for a in range(self.dem.n[None]):
-            r = self.dem.radius[a]
-            fd = self.beta_p[a] * (self.u_p[a] - self.dem.v[a])
-            fp = -(4.0 / 3.0 * math.pi) * r * r * r * self.gradp_p[a]
-            self.f_drag[a] = fd
-            self.f_press[a] = fp
-            self.dem.f_ext[a] = fd + fp
+            self._drag_frozen_bead(a)
 
     @ti.kernel
     def spread(self):
@@ -295,43 +358,33 @@ class Exchange:
         beta_f = sum_a beta_a W_f(a) / V_c,  bv_f = sum_a beta_a v_a,c W_f(a) / V_c, per face grid
         (float atomics). Reads beta_p, dem.x, dem.v, dem.n; writes grid.beta_x/y/z, grid.bv_x/y/z.
         """
-        for I in ti.grouped(self.grid.beta_x):
-            self.grid.beta_x[I] = 0.0
-            self.grid.bv_x[I] = 0.0
-        for I in ti.grouped(self.grid.beta_y):
-            self.grid.beta_y[I] = 0.0
-            self.grid.bv_y[I] = 0.0
-        for I in ti.grouped(self.grid.beta_z):
-            self.grid.beta_z[I] = 0.0
-            self.grid.bv_z[I] = 0.0
+        self._zero_faces()
         for a in range(self.dem.n[None]):
-            x = self.dem.x[a]
-            b = self.beta_p[a] * ti.static(1.0 / self.cell_volume)
-            v = self.dem.v[a]
-            self._scatter(self.grid.beta_x, x, 0, b)
-            self._scatter(self.grid.bv_x, x, 0, b * v[0])
-            self._scatter(self.grid.beta_y, x, 1, b)
-            self._scatter(self.grid.bv_y, x, 1, b * v[1])
-            self._scatter(self.grid.beta_z, x, 2, b)
-            self._scatter(self.grid.bv_z, x, 2, b * v[2])
-        for a in ti.static(self.periodic):  # face n of a periodic axis is face 0
-            be = ti.static((self.grid.beta_x, self.grid.beta_y)[a])
-            bv = ti.static((self.grid.bv_x, self.grid.bv_y)[a])
-            n = ti.static(self.shape[a])
-            for I in ti.grouped(be):
-                if I[a] == n:
-                    J = I
-                    J[a] = 0
-                    be[I] = be[J]
-                    bv[I] = bv[J]
+            self._spread_bead(a)
+        self._periodic_faces()
+
+    @ti.kernel
+    def couple(self):
+        """interpolate, drag and spread in one launch and one sweep of the beads: bead forces
+        and the gas drag source from one state (the same arithmetic as the three kernels).
+        Reads and writes what the three read and write."""
+        self._zero_faces()
+        rho, mu = self.rho_g[None], self.mu_g[None]
+        for a in range(self.dem.n[None]):
+            self._interpolate_bead(a)
+            self._drag_bead(a, rho, mu)
+            self._spread_bead(a)
+        self._periodic_faces()
+
+    @ti.kernel
+    def gas_forces(self):
+        """interpolate and drag_frozen in one launch (after the gas step: the beads' forces with
+        the stored beta_a). Reads and writes what the two read and write."""
+        for a in range(self.dem.n[None]):
+            self._interpolate_bead(a)
+            self._drag_frozen_bead(a)
 
     # ------------------------------------------------------------ host side
-    def couple(self):
-        """interpolate, drag, spread: bead forces and the gas drag source from one state."""
-        self.interpolate()
-        self.drag()
-        self.spread()
-
     def clamped(self) -> int:
         """Number of cells clamped at eps_min by the last :meth:`voidage`."""
         return int(self.n_clamped[None])
