@@ -294,7 +294,8 @@ def test_whole_solve_in_one_launch_equals_the_per_kernel_solve(shape, bc, period
     residual must agree bit for bit (tolerance zero), for MGPCG and Jacobi-PCG, a second solve
     with reused coefficients, a solve stopped by max_iter (SolverNotConverged with the same
     count and residual), coefficients that leave a cell without conductance (the same
-    ValueError) and a non-finite rhs (SolverNotConverged, NaN)."""
+    ValueError), a non-finite rhs (SolverNotConverged, NaN) and, with zero boundary values, a zero
+    rhs (p = 0, no iteration)."""
     rng = np.random.default_rng(7)
     nx, ny, nz = shape
     a = [0.5 + rng.random((nx + 1, ny, nz)), 0.5 + rng.random((nx, ny + 1, nz)),
@@ -317,6 +318,11 @@ def test_whole_solve_in_one_launch_equals_the_per_kernel_solve(shape, bc, period
             with pytest.raises(SolverNotConverged) as info:
                 s.solve(tol=1e-12, max_iter=3, check_every=2, method=method)
             got.append(((info.value.iterations, info.value.residual), s.p.to_numpy()))
+        if all(v[1] == 0.0 for v in s.bc.values()):  # a zero rhs: p = 0 at once
+            s.b.from_numpy(np.zeros(shape))
+            s.p.from_numpy(p0)
+            assert s.solve(tol=1e-10, max_iter=500) == (0, 0.0)
+            assert not s.p.to_numpy().any()
         s.b.from_numpy(np.full(shape, np.nan))
         with pytest.raises(SolverNotConverged) as info:
             s.solve(tol=1e-10, max_iter=500)

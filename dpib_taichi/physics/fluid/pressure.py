@@ -829,8 +829,7 @@ def _whole_solve(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER
             _norm2_f(f, _FF, scal, True)
             ff = ti.cast(scal[_FF], ti.f64)
             if ff == 0.0:
-                for c in range(x.shape[0] * x.shape[1] * x.shape[2]):
-                    x[c // (x.shape[1] * x.shape[2]), (c // x.shape[2]) % x.shape[1], c % x.shape[2]] = 0.0
+                _zero(x, True)
             elif not _finite(ff):
                 status = 2
             else:
