@@ -242,25 +242,24 @@ class Exchange:
                                      self._gather_gradp(x, 2)])
 
     @ti.func
-    def _drag_bead(self, a, rho, mu):
-        r = self.dem.radius[a]
-        slip = self.u_p[a] - self.dem.v[a]
-        beta = drag_coefficient(r, rho, mu, self.eps_p[a], slip.norm())
-        fd = beta * slip
+    def _set_forces(self, a, r, fd):
+        """f_drag = fd, f_press = F_p = -V_a (grad p)_a, f_ext = their sum, for bead a of radius r."""
         fp = -(4.0 / 3.0 * math.pi) * r * r * r * self.gradp_p[a]
-        self.beta_p[a] = beta
         self.f_drag[a] = fd
         self.f_press[a] = fp
         self.dem.f_ext[a] = fd + fp
 
     @ti.func
-    def _drag_frozen_bead(self, a):
+    def _drag_bead(self, a, rho, mu):
         r = self.dem.radius[a]
-        fd = self.beta_p[a] * (self.u_p[a] - self.dem.v[a])
-        fp = -(4.0 / 3.0 * math.pi) * r * r * r * self.gradp_p[a]
-        self.f_drag[a] = fd
-        self.f_press[a] = fp
-        self.dem.f_ext[a] = fd + fp
+        slip = self.u_p[a] - self.dem.v[a]
+        beta = drag_coefficient(r, rho, mu, self.eps_p[a], slip.norm())
+        self.beta_p[a] = beta
+        self._set_forces(a, r, beta * slip)
+
+    @ti.func
+    def _drag_frozen_bead(self, a):
+        self._set_forces(a, self.dem.radius[a], self.beta_p[a] * (self.u_p[a] - self.dem.v[a]))
 
     @ti.func
     def _zero_faces(self):
