@@ -39,6 +39,10 @@ Variants (not physics: ceilings and costs of parts; only `base` is the code):
               indices into a local array), then the near ones evaluated as before
   twophase2   twophase, the sift also dropping the pairs the window's first bound rejects
   entryaos    the list entry's fields (pair_dt, pair_sm, pair_j, rpos) in one struct
+  blocked     pass 1 as a parallel loop over blocks of 64 beads, each block a serial loop
+              (blocked16, blocked256: 16, 256): Taichi's CPU loop calls the body once per
+              iteration through a pointer; in a block the constants and field bases can stay
+              in registers across beads (the same arithmetic, the same bits)
 """
 import argparse
 import importlib
@@ -177,6 +181,21 @@ EDITS = {
 }
 
 
+def _blocked(src, width=64):
+    """Pass 1's loop over beads as a parallel loop over blocks of `width` beads, each a serial loop."""
+    head = "        for i in range(self.n[None]):  # pass 1\n"
+    tail = "        moving = kick != 0 and self.fixed[None] == 0\n"
+    a, b = src.index(head), src.index(tail)
+    body = src[a + len(head):b]
+    body = "".join("    " + ln if ln.strip() else ln for ln in body.splitlines(True))
+    new = (f"        n_b = self.n[None]\n        ti.loop_config(block_dim=4)\n        for blk in range((n_b + {width - 1}) // {width}):  # pass 1\n"
+           f"            for i in range(blk * {width}, ti.min(blk * {width} + {width}, n_b)):\n")
+    return src[:a] + new + body + src[b:]
+
+
+TRANSFORMS = {"blocked": _blocked, "blocked16": lambda s: _blocked(s, 16), "blocked256": lambda s: _blocked(s, 256)}
+
+
 def package(name):
     return "dpib_" + name.replace("+", "_")
 
@@ -184,7 +203,7 @@ def package(name):
 def make_variant(name):
     """Copy the package to OUT/dpib_<name> and apply the variant's edits (a+b: both); exits on a mismatch."""
     parts = name.split("+")
-    bad = [p for p in parts if p not in EDITS]
+    bad = [p for p in parts if p not in EDITS and p not in TRANSFORMS]
     if bad:
         raise SystemExit(f"unknown variant {bad[0]!r}: choose from {', '.join(sorted(EDITS))}")
     dst = os.path.join(OUT, package(name))
@@ -192,7 +211,10 @@ def make_variant(name):
     shutil.copytree(PKG, dst, ignore=shutil.ignore_patterns("__pycache__"))
     path = os.path.join(dst, "physics", "dem", "solver.py")
     src = open(path).read()
-    for k, (old, new) in enumerate(e for p in parts for e in EDITS[p]):
+    for p in parts:
+        if p in TRANSFORMS:
+            src = TRANSFORMS[p](src)
+    for k, (old, new) in enumerate(e for p in parts for e in EDITS.get(p, [])):
         if src.count(old) != 1:
             raise SystemExit(f"variant {name!r}: edit {k + 1} matches the solver {src.count(old)} times "
                              f"(the solver has changed since this script was written; update EDITS)")
