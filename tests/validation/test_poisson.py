@@ -249,7 +249,7 @@ def test_bad_input_messages():
 
 
 @pytest.mark.parametrize("shape, bc, periodic, fused_from", [
-    ((16, 16, 16), TOP_DIRICHLET, (), 1),            # a parallel level above the serial ones
+    ((32, 32, 32), TOP_DIRICHLET, (), 1),            # a parallel level above the serial ones
     ((12, 9, 10), {}, (), 0),                        # all serial, odd sizes, all Neumann
     ((8, 8, 6), {"z-": ("dirichlet", 1.0)}, (0, 1), 0),  # periodic x and y
     ((4, 4, 18), TOP_DIRICHLET, (0, 1), 0),          # the U_mf test's grid
@@ -284,6 +284,7 @@ def test_fused_serial_levels_equal_the_level_by_level_vcycle(shape, bc, periodic
     ((4, 4, 18), TOP_DIRICHLET, (0, 1)),                              # the U_mf test's grid
     ((12, 9, 10), {}, ()),                                            # all Neumann, odd sizes
     ((6, 5, 3), {"x-": ("dirichlet", 1.5), "y+": ("dirichlet", -0.5)}, ()),  # nonzero values
+    ((16, 16, 16), TOP_DIRICHLET, ()),                                # the crater scene's grid
 ])
 def test_whole_solve_in_one_launch_equals_the_per_kernel_solve(shape, bc, periodic):
     """On a grid whose every level is serial, solve() runs in one kernel (pressure._whole_solve:

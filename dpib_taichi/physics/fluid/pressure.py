@@ -102,30 +102,37 @@ plus the new direction another; each multigrid level costs two launches per V-cy
 zero, pre-smoothing, restriction; up: prolongation, post-smoothing; the sweeps are unrolled
 with ``ti.static`` into consecutive top-level loops, each parallel), the coarsest level one
 (a serial kernel); Jacobi runs two sweeps per launch (so its iteration count is even).
-Levels below 4096 cells run their loops on one thread, and when there are two or more such
-levels they run in one launch (``fuse_serial``, default on): the serial levels are packed one
-after another into flat arrays and one serial kernel does their whole part of the V-cycle
-(_mg_serial_vcycle; their coefficients likewise, _mg_pack and _mg_serial_coarsen), with the
-arithmetic of the per-level kernels operation for operation, so the bits are the same
-(tests/validation/test_poisson.py). A launch with ndarray arguments costs ~50-150 us on the
-CPU from Python, the loops of a level of a few hundred cells a few us: on the U_mf test's 4 x 4
-x 18 grid a V-cycle took ~2.0-2.7 ms in nine launches and takes ~0.2 ms in one, and that
-test's bed preparation 27.4 s -> 19.3 s (benchmarks/RESULTS.md). When every level is serial (a fine grid
-below 4096 cells) and on the CPU, a cg or mgpcg ``solve`` is one launch after the loads of
-the coefficients and the rhs (``whole_solve``, default on; _whole_solve): the same funcs as the
-per-kernel path, the host's convergence checks done in the kernel in f64, so the same bits
-(test_poisson.py); on the U_mf grid an MGPCG solve of 10 iterations took 17.7 ms and takes
-4.0 ms, a flow step of that test 20.6 ms -> 7.4 ms. A small grid's per-kernel loops run on one
-thread too, so its reductions add in one order. All loops are parallel over the
-(i, j) columns with a serial inner loop over k: on the CPU this is 3x faster than a 3-D loop
-over ndarray shapes and lets every reduction add one float atomic per column instead of one
-per cell (20x faster). On a GPU this gives nx * ny threads per loop (900 for the paper's
-30 x 30 x 60 grid); acceptable at that size, where launch latency dominates anyway.
+Levels below SERIAL_BELOW = 32768 cells (on a GPU 4096) run their loops on one thread, and when
+there are two or more such levels they run in one launch (``fuse_serial``, default on): the serial
+levels are packed one after another into flat arrays and one serial kernel does their whole part
+of the V-cycle (_mg_serial_vcycle; their coefficients likewise, _mg_pack and _mg_serial_coarsen),
+with the arithmetic of the per-level kernels operation for operation, so the bits are the same
+(tests/validation/test_poisson.py). A launch with ndarray arguments costs ~50-150 us on the CPU
+from Python, the loops of a level of a few hundred cells a few us: on the U_mf test's 4 x 4 x 18
+grid a V-cycle took ~2.0-2.7 ms in nine launches and takes ~0.2 ms in one, and that test's bed
+preparation 27.4 s -> 19.3 s (benchmarks/RESULTS.md). When every level is serial (a fine grid
+below 32768 cells) and on the CPU, a cg or mgpcg ``solve`` is one launch after the loads of the
+coefficients and the rhs (``whole_solve``, default on; _whole_solve): the same funcs as the per-
+kernel path, the host's convergence checks done in the kernel in f64, so the same bits
+(test_poisson.py); on the U_mf grid an MGPCG solve of 10 iterations took 17.7 ms and takes 4.0 ms,
+a flow step of that test 20.6 ms -> 7.4 ms. A small grid's per-kernel loops run on one thread too,
+so its reductions add in one order. Why 32768 (it was 4096 until session 11): an MGPCG solve (tol
+1e-8, a Dirichlet top, random coefficients, 2 threads) in one serial launch against the per-kernel
+path with parallel loops on the levels of 4096 cells or more took 0.50x at 16^3, 0.36x at 16 x 16
+x 24, 0.54x at 32^3, 0.67-0.81x at 30 x 30 x 60, 0.79x at 48^3 and 1.16x at 64^3
+(benchmarks/RESULTS.md, "Small grids' pressure solve on one thread"): the parallel loops' launches
+and wake-ups outweigh the second core up to ~10^5 cells on 2 cores. 32768 keeps grids where more
+cores could change that (the paper's 54,000) on the parallel path.
 
-Determinism: on grids of 4096 cells or more the dot products and norms are float atomic
-reductions (one atomic per column), so CG's alpha and beta, and with them the iterates, can
-differ in the last bits between runs and thread counts (smaller grids: one thread, one order). Jacobi and the multigrid sweeps themselves are gather-only and
-deterministic.
+All loops are parallel over the (i, j) columns with a serial inner loop over k: on the CPU this is
+3x faster than a 3-D loop over ndarray shapes and lets every reduction add one float atomic per
+column instead of one per cell (20x faster). On a GPU this gives nx * ny threads per loop (900 for
+the paper's 30 x 30 x 60 grid); acceptable at that size, where launch latency dominates anyway.
+
+Determinism: on grids of SERIAL_BELOW cells or more the dot products and norms are float atomic
+reductions (one atomic per column), so CG's alpha and beta, and with them the iterates, can differ
+in the last bits between runs and thread counts (smaller grids: one thread, one order). Jacobi and
+the multigrid sweeps themselves are gather-only and deterministic.
 """
 
 import math
@@ -949,10 +956,15 @@ def _store_p(x: _A3, p: ti.template()):
 
 # ----------------------------------------------------------------------------- the solver
 
+# a multigrid level of fewer cells runs its loops on one thread (module docstring): on the CPU,
+# and on a GPU (where one thread is one GPU thread: kept small there, not measured)
+SERIAL_BELOW = 32768
+SERIAL_BELOW_GPU = 4096
+
 class _Level:
     """One multigrid level: conductances, diagonal, rhs f and correction x (ndarrays)."""
 
-    def __init__(self, shape, ratio=None, f=None, x=None, T=None, diag=None, serial_below=4096):
+    def __init__(self, shape, serial_below, ratio=None, f=None, x=None, T=None, diag=None):
         nx, ny, nz = shape
         self.shape = shape
         self.serial = bool(nx * ny * nz < serial_below)  # one thread for small levels
@@ -997,14 +1009,16 @@ class PressureSolver:
     1.0 (a Dirichlet face exists) or 0.9 (all Neumann); fuse_serial: run the serial levels
     in one launch (the same bits; False: a launch per level, kept to test that); whole_solve:
     on the CPU, when every level is serial, a cg or mgpcg solve in one launch (_whole_solve;
-    the same bits as the per-kernel path; False: that path, kept to test it).
+    the same bits as the per-kernel path; False: that path, kept to test it); serial_below:
+    levels of fewer cells run on one thread (None: SERIAL_BELOW on the CPU, SERIAL_BELOW_GPU
+    on a GPU).
     """
 
     def __init__(self, shape, spacing, bc=None, method: str = "mgpcg", *,
                  reuse_coefficients: bool = False, mg_sweeps: int = 3,
                  coarse_sweeps: int = 8, mg_scale: float = 2.0,
                  jacobi_weight: float | None = None, periodic=(), fuse_serial: bool = True,
-                 whole_solve: bool = True):
+                 whole_solve: bool = True, serial_below: int | None = None):
         shape = tuple(int(n) for n in shape)
         spacing = tuple(float(h) for h in spacing)
         if len(shape) != 3 or min(shape) < 1:
@@ -1053,7 +1067,10 @@ class PressureSolver:
         self._d = ti.ndarray(float, shape)   # search direction
         self._q = ti.ndarray(float, shape)   # L d
         self._scal = ti.ndarray(float, (_NSCAL,))
-        fine = _Level(shape, f=self._r, x=self._z)
+        cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        if serial_below is None:
+            serial_below = SERIAL_BELOW if cpu else SERIAL_BELOW_GPU
+        fine = _Level(shape, serial_below, f=self._r, x=self._z)
         self._levels = [fine]
         if method == "mgpcg":
             cur = shape
@@ -1063,7 +1080,7 @@ class PressureSolver:
                 if max(ratio) == 1:
                     break
                 cur = tuple((n + r - 1) // r for n, r in zip(cur, ratio))
-                self._levels.append(_Level(cur, ratio=ratio))
+                self._levels.append(_Level(cur, serial_below, ratio=ratio))
         # the serial levels in one launch (see _mg_serial_vcycle) when there are two or more
         first = next((q for q, lev in enumerate(self._levels) if lev.serial), len(self._levels))
         self._fused_from = first if (fuse_serial and len(self._levels) - first >= 2) else None
@@ -1071,7 +1088,6 @@ class PressureSolver:
             self._pack_arrays(self._levels[first:])
         # the whole solve in one launch: every level serial (and packed, for mgpcg), on the CPU
         # (the kernel's NaN tests need strict IEEE arithmetic, which the GPU's fast math drops)
-        cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self._whole = bool(whole_solve and cpu and all(lev.serial for lev in self._levels)
                            and (method == "cg" or self._fused_from == 0))
         if self._whole:
