@@ -1,7 +1,7 @@
 """Small grids' pressure solve: every level on one thread in one launch, against parallel fine levels.
 
     python benchmarks/small_grid_solve.py [--threads 2] [--blocks 7] [16x16x16 20x20x20 ...]
-    python benchmarks/small_grid_solve.py --crater [--blocks 8]
+    python benchmarks/small_grid_solve.py --crater [--blocks 8] [--scene scenes/crater.toml] [--skip 90]
 
 Grid mode: per grid, an MGPCG solve of div(a grad p) = b (tol 1e-8, Neumann walls and a
 Dirichlet top as in the crater scene, a = 1e-4 (0.5 + U(0, 1)) per face, b standard normal,
@@ -12,10 +12,12 @@ built in one process and timed in interleaved blocks of 5 solves from p = 0; min
 ms per solve, the iteration counts, and p's largest difference from the all-serial solve
 (the parallel reductions add in another order: round-off).
 
-Crater mode: two models of scenes/crater.toml (47,296 beads, 16^3 cells, the intruder) side by
-side, one built with serial_below 4096 and one with the default, each stepped 90 steps past its
-start, then timed in interleaved blocks of 45 coupled steps (5 flow steps). Needs the crater
-bed in the bed cache (run `dpib run scenes/crater.toml` once, or `dpib prepare`).
+Crater mode: two models of --scene (default scenes/crater.toml: 47,296 beads, 16^3 cells, the
+intruder) side by side, one built with serial_below 4096 and one with the default, each stepped
+--skip steps past its start (default 90), then timed in interleaved blocks of 45 coupled steps
+(5 flow steps). The crater needs its bed in the bed cache (run `dpib run scenes/crater.toml`
+once, or `dpib prepare`); scenes/crater_bed.toml (the bed's preparation: fill, fluidise,
+settle) places its own beads.
 """
 import argparse
 import os
@@ -78,9 +80,9 @@ def crater_mode(a):
     models = {}
     for name, sb in (("4096", 4096), ("default", None)):
         P.PressureSolver.__init__.__kwdefaults__["serial_below"] = sb
-        m = build(load_scene(os.path.join(ROOT, "scenes", "crater.toml")))
+        m = build(load_scene(a.scene))
         m.start()
-        for _ in range(90):
+        for _ in range(a.skip):
             m.step()
         models[name] = m
     P.PressureSolver.__init__.__kwdefaults__["serial_below"] = None
@@ -93,7 +95,7 @@ def crater_mode(a):
                 m.step()
             ti.sync()
             times[name].append(1e3 * (time.perf_counter() - t0) / 45)
-    print(f"crater, {a.blocks} blocks of 45 coupled steps each (whole solve: "
+    print(f"{a.scene} from step {a.skip}, {a.blocks} blocks of 45 coupled steps each (whole solve: "
           f"{models['4096'].gas[1].pressure._whole}, {models['default'].gas[1].pressure._whole}):")
     base = sorted(times["4096"])
     for name, t in times.items():
@@ -109,6 +111,8 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--blocks", type=int, default=7)
     ap.add_argument("--crater", action="store_true")
+    ap.add_argument("--scene", default=os.path.join(ROOT, "scenes", "crater.toml"))
+    ap.add_argument("--skip", type=int, default=90)
     a = ap.parse_args(argv)
     from dpib_taichi import backend
     backend.init("cpu", "f64", a.threads)
