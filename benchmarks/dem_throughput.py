@@ -310,10 +310,12 @@ def prepare(a):
     check_flags(m, "relaxation")
     st = m.dem.arrays(by_pid=True)
     m.dem.sync_history()  # the slots up to date with the lists' history
-    np.savez(a.bed, position=st["position"], velocity=st["velocity"], angular_velocity=st["angular_velocity"],
+    tmp = a.bed + ".part.npz"  # written whole, then renamed: a run stopped while saving leaves no bed
+    np.savez(tmp, position=st["position"], velocity=st["velocity"], angular_velocity=st["angular_velocity"],
              diameter=2.0 * st["radius"], box=np.asarray(box), relax_steps=a.relax, quench=a.quench, relax_e_n=a.relax_e_n,
              layers=layers, seed=SEED, version=CACHE_VERSION,
              hist_mean=float(m.dem.hist_n.to_numpy()[:a.beads].mean()))
+    os.replace(tmp, a.bed)
     print(f"saved {a.bed}", flush=True)
 
 
@@ -339,7 +341,10 @@ def gpu_process_mib():
     for line in out.splitlines():
         parts = [p.strip() for p in line.split(",")]
         if len(parts) == 2 and parts[0] == str(os.getpid()):
-            return float(parts[1])
+            try:
+                return float(parts[1])
+            except ValueError:  # "[N/A]", "[Insufficient Permissions]"
+                return None
     return None
 
 

@@ -14,6 +14,7 @@ cell centres, a at the face centres.
 Solver objects are built once per module (Taichi compiles per instance) and refilled between
 tests. Run time on the 2-core CPU: see the report in the issue.
 """
+import os
 import math
 
 import numpy as np
@@ -248,19 +249,21 @@ def test_bad_input_messages():
         PressureSolver((4, 4, 4), (1, 1, 1), method="sor")
 
 
-@pytest.mark.parametrize("shape, bc, periodic, fused_from", [
-    ((32, 32, 32), TOP_DIRICHLET, (), 1),            # a parallel level above the serial ones
-    ((12, 9, 10), {}, (), 0),                        # all serial, odd sizes, all Neumann
-    ((8, 8, 6), {"z-": ("dirichlet", 1.0)}, (0, 1), 0),  # periodic x and y
-    ((4, 4, 18), TOP_DIRICHLET, (0, 1), 0),          # the U_mf test's grid
+@pytest.mark.parametrize("shape, bc, periodic, serial_below, fused_from", [
+    ((32, 32, 32), TOP_DIRICHLET, (), 32768, 1),     # a parallel level above the serial ones (CPU default)
+    ((16, 16, 16), TOP_DIRICHLET, (), 4096, 1),      # the same with the GPU's threshold
+    ((12, 9, 10), {}, (), 32768, 0),                 # all serial, odd sizes, all Neumann
+    ((8, 8, 6), {"z-": ("dirichlet", 1.0)}, (0, 1), 32768, 0),  # periodic x and y
+    ((4, 4, 18), TOP_DIRICHLET, (0, 1), 32768, 0),   # the U_mf test's grid
 ])
-def test_fused_serial_levels_equal_the_level_by_level_vcycle(shape, bc, periodic, fused_from):
+def test_fused_serial_levels_equal_the_level_by_level_vcycle(shape, bc, periodic, serial_below, fused_from):
     """The serial levels of a V-cycle run in one kernel (pressure._mg_serial_vcycle, and their
     coefficients by _mg_pack + _mg_serial_coarsen) instead of two launches per level. Reference:
     the level-by-level V-cycle (fuse_serial=False) on the same random coefficients and residual.
     The fused kernel repeats their arithmetic operation for operation, so z = M r must agree bit
     for bit (tolerance zero); the V-cycle has no reductions, so this holds for any thread
-    count. Also asserted: which levels were fused, so the comparison is not vacuous."""
+    count. Also asserted: which levels were fused, so the comparison is not vacuous. The threshold
+(serial_below) is given explicitly, so the layout is the same on every arch."""
     rng = np.random.default_rng(5)
     nx, ny, nz = shape
     a = [0.5 + rng.random((nx + 1, ny, nz)), 0.5 + rng.random((nx, ny + 1, nz)),
@@ -269,8 +272,9 @@ def test_fused_serial_levels_equal_the_level_by_level_vcycle(shape, bc, periodic
     z = {}
     for fuse in (True, False):
         s = PressureSolver(shape, (0.01, 0.012, 0.009), bc=bc, method="mgpcg", periodic=periodic,
-                           fuse_serial=fuse)
+                           fuse_serial=fuse, serial_below=serial_below)
         assert s._fused_from == (fused_from if fuse else None)
+        assert not s._whole or serial_below > 4096  # the GPU threshold on 16^3: no whole solve
         _fill(s, a, np.zeros(shape))
         s._prepare_coefficients()
         s._r.from_numpy(r)
@@ -286,6 +290,8 @@ def test_fused_serial_levels_equal_the_level_by_level_vcycle(shape, bc, periodic
     ((6, 5, 3), {"x-": ("dirichlet", 1.5), "y+": ("dirichlet", -0.5)}, ()),  # nonzero values
     ((16, 16, 16), TOP_DIRICHLET, ()),                                # the crater scene's grid
 ])
+@pytest.mark.skipif(os.environ.get("DPIB_TEST_ARCH", "cpu") != "cpu",
+                    reason="the whole solve in one launch is the CPU's (pressure._whole_solve)")
 def test_whole_solve_in_one_launch_equals_the_per_kernel_solve(shape, bc, periodic):
     """On a grid whose every level is serial, solve() runs in one kernel (pressure._whole_solve:
     the coefficients' diagonal and packed levels, the norms, every CG step and V-cycle, the

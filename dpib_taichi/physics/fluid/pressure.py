@@ -117,22 +117,26 @@ kernel path, the host's convergence checks done in the kernel in f64, so the sam
 (test_poisson.py); on the U_mf grid an MGPCG solve of 10 iterations took 17.7 ms and takes 4.0 ms,
 a flow step of that test 20.6 ms -> 7.4 ms. A small grid's per-kernel loops run on one thread too,
 so its reductions add in one order. Why 32768 (it was 4096 until session 11): an MGPCG solve (tol
-1e-8, a Dirichlet top, random coefficients, 2 threads) in one serial launch against the per-kernel
-path with parallel loops on the levels of 4096 cells or more took 0.50x at 16^3, 0.36x at 16 x 16
-x 24, 0.54x at 32^3, 0.67-0.81x at 30 x 30 x 60, 0.79x at 48^3 and 1.16x at 64^3
-(benchmarks/RESULTS.md, "Small grids' pressure solve on one thread"): the parallel loops' launches
-and wake-ups outweigh the second core up to ~10^5 cells on 2 cores. 32768 keeps grids where more
-cores could change that (the paper's 54,000) on the parallel path.
+1e-8, a Dirichlet top, random coefficients, 2 threads) with every level on one thread, in one
+launch, took 0.35x / 0.31x (min / median) of the per-kernel path with parallel loops on the levels
+of 4096 cells or more at 16^3, 0.32x / 0.41x at 16 x 16 x 24, 0.63x / 0.64x at 32^3, 0.77x / 0.62x
+at 30 x 30 x 60 and 1.08x / 0.92x at 48^3 (benchmarks/RESULTS.md, "Small grids' pressure solve on
+one thread"; an earlier run: 1.16x at 64^3): the parallel loops' launches and wake-ups outweigh
+the second core up to ~10^5 cells on 2 cores. The threshold is per level: with 32768 a fine grid
+of 32768 cells or more (32^3, the paper's 30 x 30 x 60) keeps its fine level parallel, where a
+machine with more cores may well do better, and its coarser levels join the serial kernel (30 x 30
+x 60: 0.85x / 0.89x).
 
 All loops are parallel over the (i, j) columns with a serial inner loop over k: on the CPU this is
 3x faster than a 3-D loop over ndarray shapes and lets every reduction add one float atomic per
 column instead of one per cell (20x faster). On a GPU this gives nx * ny threads per loop (900 for
 the paper's 30 x 30 x 60 grid); acceptable at that size, where launch latency dominates anyway.
 
-Determinism: on grids of SERIAL_BELOW cells or more the dot products and norms are float atomic
-reductions (one atomic per column), so CG's alpha and beta, and with them the iterates, can differ
-in the last bits between runs and thread counts (smaller grids: one thread, one order). Jacobi and
-the multigrid sweeps themselves are gather-only and deterministic.
+Determinism: on grids of serial_below cells or more (SERIAL_BELOW on the CPU, SERIAL_BELOW_GPU on
+a GPU) the dot products and norms are float atomic reductions (one atomic per column), so CG's
+alpha and beta, and with them the iterates, can differ in the last bits between runs and thread
+counts (smaller grids: one thread, one order). Jacobi and the multigrid sweeps themselves are
+gather-only and deterministic.
 """
 
 import math
