@@ -205,7 +205,7 @@ def make_variant(name):
     parts = name.split("+")
     bad = [p for p in parts if p not in EDITS and p not in TRANSFORMS]
     if bad:
-        raise SystemExit(f"unknown variant {bad[0]!r}: choose from {', '.join(sorted(EDITS))}")
+        raise SystemExit(f"unknown variant {bad[0]!r}: choose from {', '.join(sorted({**EDITS, **TRANSFORMS}))}")
     dst = os.path.join(OUT, package(name))
     shutil.rmtree(dst, ignore_errors=True)
     shutil.copytree(PKG, dst, ignore=shutil.ignore_patterns("__pycache__"))

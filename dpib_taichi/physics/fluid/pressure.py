@@ -965,6 +965,7 @@ def _store_p(x: _A3, p: ti.template()):
 SERIAL_BELOW = 32768
 SERIAL_BELOW_GPU = 4096
 
+
 class _Level:
     """One multigrid level: conductances, diagonal, rhs f and correction x (ndarrays)."""
 
