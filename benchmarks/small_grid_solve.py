@@ -78,14 +78,15 @@ def crater_mode(a):
     from dpib_taichi.model import build
     from dpib_taichi.scene.load import load_scene
     models = {}
-    for name, sb in (("4096", 4096), ("default", None)):
-        P.PressureSolver.__init__.__kwdefaults__["serial_below"] = sb
+    default = P.SERIAL_BELOW
+    for name, sb in (("4096", 4096), ("default", default)):
+        P.SERIAL_BELOW = sb  # read when the flow solver builds its PressureSolver
         m = build(load_scene(a.scene))
         m.start()
         for _ in range(a.skip):
             m.step()
         models[name] = m
-    P.PressureSolver.__init__.__kwdefaults__["serial_below"] = None
+    P.SERIAL_BELOW = default
     ti.sync()
     times = {k: [] for k in models}
     for _ in range(a.blocks):
