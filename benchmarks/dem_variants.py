@@ -39,6 +39,8 @@ Variants (not physics: ceilings and costs of parts; only `base` is the code):
               indices into a local array), then the near ones evaluated as before
   twophase2   twophase, the sift also dropping the pairs the window's first bound rejects
   entryaos    the list entry's fields (pair_dt, pair_sm, pair_j, rpos) in one struct
+  rowmajor    the cells (and so the beads after a reorder) in row-major order, x fastest and
+              z slowest, as before cell_strides() chose the axes (the same bits)
   blocked     pass 1 as a parallel loop over blocks of 64 beads, each block a serial loop
               (blocked16, blocked256: 16, 256): Taichi's CPU loop calls the body once per
               iteration through a pointer; in a block the constants and field bases can stay
@@ -177,6 +179,44 @@ EDITS = {
                         """                dvp0 = vpi - self.vp[j0]
                 bound0 = (dist20 - rsum0 * rsum0) / (reach0 * dt + 1e-300)
 """), _NB],
+    "rowmajor": [("        self.cell_stride[None] = cell_strides(grid)\n",
+                  "        self.cell_stride[None] = [1, grid[0], grid[0] * grid[1]]\n")],
+    "hilbert": [("            c = self.cell_coords(self.x[i]).dot(stride)\n",
+                 "            cc = self.cell_coords(self.x[i])\n            c = self.cell_order[cc[0] * g[1] + cc[1]] * g[2] + cc[2]\n"),
+                ("                            c = nx_ * stride[0] + ny_ * stride[1] + nz_ * stride[2]\n",
+                 "                            c = self.cell_order[nx_ * g[1] + ny_] * g[2] + nz_\n"),
+                ("        self.cell_start = ti.field(ti.i32, C + 1)\n",
+                 "        self.cell_start = ti.field(ti.i32, C + 1)\n        self.cell_order = ti.field(ti.i32, C)\n"),
+                ("        self.grid_shape = tuple(grid)\n",
+                 "        self.grid_shape = tuple(grid)\n        self.cell_order.from_numpy(_hilbert_rank(grid, self.cell_capacity))\n"),
+                ("def cell_strides(grid):\n", """def _hilbert_rank(grid, cap):
+    # (x, y) columns ranked along a 2-D Hilbert curve; z fastest within a column
+    gx, gy = grid[0], grid[1]
+    m = 1
+    while m < max(gx, gy):
+        m *= 2
+    keys = []
+    for x0 in range(gx):
+        for y0 in range(gy):
+            x, y, d, s = x0, y0, 0, m // 2
+            while s > 0:
+                rx = 1 if (x & s) > 0 else 0
+                ry = 1 if (y & s) > 0 else 0
+                d += s * s * ((3 * rx) ^ ry)
+                if ry == 0:
+                    if rx == 1:
+                        x, y = s - 1 - x, s - 1 - y
+                    x, y = y, x
+                s //= 2
+            keys.append(d)
+    order = np.argsort(np.array(keys), kind="stable")
+    rank = np.zeros(cap, np.int32)
+    rank[order] = np.arange(order.size, dtype=np.int32)
+    return rank
+
+
+def cell_strides(grid):
+""")],
     "base": [],
 }
 

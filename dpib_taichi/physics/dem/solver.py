@@ -74,6 +74,26 @@ I_NAN, I_ESCAPE, I_OVERLAP = 0, 1, 2
 REDUCE_BLOCK = 1024
 
 
+def cell_strides(grid):
+    """Strides (s_x, s_y, s_z) of the binning cells' linear index c = cx s_x + cy s_y + cz s_z.
+
+    The index is also the beads' memory order after a reorder (permute), and the force loop
+    reads each partner's state wherever it lies: with a bead's neighbours within one slab of
+    the slowest axis, a slab of few beads keeps that window in cache. So the slowest axis
+    is the one of most cells (a tie goes to x, then y: beads settle along z, which rarely fills
+    its cells), the fastest the one of fewest of the other two (a tie goes to z). On the
+    benchmark bed (28^3 cells, the beads in the lowest 13 layers) this makes x slowest and z
+    fastest: a slab of ~1,200 beads where z slowest gave ~2,600 (benchmarks/RESULTS.md).
+    Bits do not depend on it (each bead's sums have a fixed order whatever the memory order).
+    """
+    slow = max((0, 1, 2), key=lambda a: (grid[a], -a))
+    fast = min((a for a in (0, 1, 2) if a != slow), key=lambda a: (grid[a], -a))
+    mid = 3 - slow - fast
+    stride = [0, 0, 0]
+    stride[fast], stride[mid], stride[slow] = 1, grid[fast], grid[fast] * grid[mid]
+    return stride
+
+
 @ti.func
 def finite3(a):
     """True when all three components are finite. NaN and inf are tested on the bits
@@ -183,6 +203,7 @@ class DEM:
         # run-time parameters
         self.n = ti.field(ti.i32, ())
         self.grid = ti.Vector.field(3, ti.i32, ())
+        self.cell_stride = ti.Vector.field(3, ti.i32, ())  # cell (cx, cy, cz) -> index cc . stride
         self.inv_h = ti.Vector.field(3, float, ())
         self.box = ti.Vector.field(3, float, ())
         self.per_on = ti.field(ti.i32, 3)  # 1 on a periodic axis (periodic DEM only)
@@ -242,6 +263,7 @@ class DEM:
         if short:
             raise ValueError(f"periodic axes need >= 3 binning cells of {reach:.4g} m: {short}")
         self.grid[None] = grid
+        self.cell_stride[None] = cell_strides(grid)
         for a in range(3):
             self.per_on[a] = per[a]
         self.inv_h[None] = [grid[i] / box[i] for i in range(3)]
@@ -357,13 +379,13 @@ class DEM:
     def bin(self):
         """Counting sort into cells. Reads x, pid; writes cell_count, cell_start, cell_list, cell_id, cell_rank."""
         g = self.grid[None]
+        stride = self.cell_stride[None]
         nc = g[0] * g[1] * g[2]
         n = self.n[None]
         for c in range(nc):
             self.cell_count[c] = 0
         for i in range(n):
-            cc = self.cell_coords(self.x[i])
-            c = (cc[2] * g[1] + cc[1]) * g[0] + cc[0]
+            c = self.cell_coords(self.x[i]).dot(stride)
             self.cell_id[i] = c
             self.cell_rank[i] = ti.atomic_add(self.cell_count[c], 1)
         self._exclusive_scan(self.cell_count, self.cell_start, self.block_off, nc)  # cell_start[nc] = n
@@ -714,6 +736,7 @@ class DEM:
         inbox_stamp, stamp, x_ref, rebuild, flags.
         """
         g = self.grid[None]
+        stride = self.cell_stride[None]
         extra = self.margin[None]
         NB = ti.static(self.max_neighbours)
         P = ti.static(self.pair_capacity)
@@ -735,7 +758,7 @@ class DEM:
                             if self.per_on[1]:
                                 ny_ = (ny_ + g[1]) % g[1]
                         if 0 <= nx_ < g[0] and 0 <= ny_ < g[1] and 0 <= nz_ < g[2] and ri > 0.0:
-                            c = (nz_ * g[1] + ny_) * g[0] + nx_
+                            c = nx_ * stride[0] + ny_ * stride[1] + nz_ * stride[2]
                             # each cell's beads are in pid order (bin()): walk down from the
                             # highest and stop at the first pid not above i's
                             k = self.cell_start[c + 1] - 1
