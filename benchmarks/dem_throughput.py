@@ -31,8 +31,8 @@ time.perf_counter around the loop and a device sync after it; --repeat times
 (each from the same bed), alternating with LAMMPS's runs, and the fastest
 run of each code is the one reported (the machine's speed drifts by tens of
 per cent between minutes; every run's time is printed). Reported:
-particle-steps/s = N * steps / seconds; compile s = (load + prime + first step)
-on a cold start minus the same done warm; with --cache cold (default) the
+particle-steps/s = N * steps / seconds; compile s = (load + prime + first step + a
+reorder and the step after it) on a cold start minus the same done warm; with --cache cold (default) the
 offline cache is a fresh empty directory, so that is a full compile; peak
 memory = getrusage max RSS (host) and, on CUDA, the bytes of the DEM's
 Taichi fields plus nvidia-smi's figure for this process when available.
@@ -358,16 +358,23 @@ def run_ours(a, st, between=None):
     box = tuple(float(v) for v in st["box"])
     m, scene = build_model(n, box)
     d = m.dem
+    def start_up():
+        """load, prime, one step, and a reorder with the step after it: every kernel of the
+        timed run compiled before it (the first timed run had compiled reorder's inside)."""
+        load_state(m, st)
+        m.step()
+        if hasattr(d, "reorder"):
+            d.reorder()
+            m.step()
+        d.n[None]
+
     t0 = time.perf_counter()
-    load_state(m, st)
-    m.step()
-    d.n[None]
+    start_up()
     first = time.perf_counter() - t0
     walls, timed_builds = [], 0
     for r in range(a.repeat):
-        if r:
-            load_state(m, st)
-            m.step()
+        load_state(m, st)  # every run from the bed as loaded (memory order, step 0)
+        m.step()
         for _ in range(a.warmup):
             m.step()
         sync()
@@ -427,9 +434,7 @@ def run_ours(a, st, between=None):
     split = {k: 1e3 * v / ks for k, v in split.items()}
     # the same start-up work, warm: compile = first - warm
     t0 = time.perf_counter()
-    load_state(m, st)
-    m.step()
-    d.n[None]
+    start_up()
     warm_first = time.perf_counter() - t0
     out = dict(code="dpib_taichi", arch=arch_used, threads=a.threads, beads=n, steps=a.steps, seconds=wall,
                seconds_each=walls,

@@ -10,7 +10,8 @@ changed since stops here with the edit's name). All variants are built in one
 process on the benchmark bed of dem_throughput.py (32,768 beads; its cache
 must exist: run dem_throughput.py once), and timed in interleaved blocks so that
 the machine's drift between minutes falls on all of them alike; min and median
-of the blocks are printed with their ratios to the first variant.
+of the blocks are printed with their ratios to the first variant, and the median (and
+quartiles) of the paired ratios: each block over the first variant's block of the same round.
 
   --mode forces: 20 calls of forces(dt, 0) per block on a fixed state (no kick:
       the beads do not move, the pair loop sees the same contacts every call);
@@ -40,7 +41,9 @@ Variants (not physics: ceilings and costs of parts; only `base` is the code):
   twophase2   twophase, the sift also dropping the pairs the window's first bound rejects
   entryaos    the list entry's fields (pair_dt, pair_sm, pair_j, rpos) in one struct
   rowmajor    the cells (and so the beads after a reorder) in row-major order, x fastest and
-              z slowest, as before cell_strides() chose the axes (the same bits)
+              z slowest, as before cell_order() (the same bits)
+  slabs       the cells' columns along the fast axis in row-major order, not along the Hilbert
+              curve (slabs of the slowest axis; the same bits)
   blocked     pass 1 as a parallel loop over blocks of 64 beads, each block a serial loop
               (blocked16, blocked256: 16, 256): Taichi's CPU loop calls the body once per
               iteration through a pointer; in a block the constants and field bases can stay
@@ -179,44 +182,10 @@ EDITS = {
                         """                dvp0 = vpi - self.vp[j0]
                 bound0 = (dist20 - rsum0 * rsum0) / (reach0 * dt + 1e-300)
 """), _NB],
-    "rowmajor": [("        self.cell_stride[None] = cell_strides(grid)\n",
-                  "        self.cell_stride[None] = [1, grid[0], grid[0] * grid[1]]\n")],
-    "hilbert": [("            c = self.cell_coords(self.x[i]).dot(stride)\n",
-                 "            cc = self.cell_coords(self.x[i])\n            c = self.cell_order[cc[0] * g[1] + cc[1]] * g[2] + cc[2]\n"),
-                ("                            c = nx_ * stride[0] + ny_ * stride[1] + nz_ * stride[2]\n",
-                 "                            c = self.cell_order[nx_ * g[1] + ny_] * g[2] + nz_\n"),
-                ("        self.cell_start = ti.field(ti.i32, C + 1)\n",
-                 "        self.cell_start = ti.field(ti.i32, C + 1)\n        self.cell_order = ti.field(ti.i32, C)\n"),
-                ("        self.grid_shape = tuple(grid)\n",
-                 "        self.grid_shape = tuple(grid)\n        self.cell_order.from_numpy(_hilbert_rank(grid, self.cell_capacity))\n"),
-                ("def cell_strides(grid):\n", """def _hilbert_rank(grid, cap):
-    # (x, y) columns ranked along a 2-D Hilbert curve; z fastest within a column
-    gx, gy = grid[0], grid[1]
-    m = 1
-    while m < max(gx, gy):
-        m *= 2
-    keys = []
-    for x0 in range(gx):
-        for y0 in range(gy):
-            x, y, d, s = x0, y0, 0, m // 2
-            while s > 0:
-                rx = 1 if (x & s) > 0 else 0
-                ry = 1 if (y & s) > 0 else 0
-                d += s * s * ((3 * rx) ^ ry)
-                if ry == 0:
-                    if rx == 1:
-                        x, y = s - 1 - x, s - 1 - y
-                    x, y = y, x
-                s //= 2
-            keys.append(d)
-    order = np.argsort(np.array(keys), kind="stable")
-    rank = np.zeros(cap, np.int32)
-    rank[order] = np.arange(order.size, dtype=np.int32)
-    return rank
-
-
-def cell_strides(grid):
-""")],
+    "rowmajor": [("        col_stride, fast, rank = cell_order(grid)\n",
+                  "        col_stride, fast, rank = cell_order(grid, fast=0, curve=False)\n")],
+    "slabs": [("        col_stride, fast, rank = cell_order(grid)\n",
+               "        col_stride, fast, rank = cell_order(grid, curve=False)\n")],
     "base": [],
 }
 
@@ -322,12 +291,16 @@ def main(argv=None):
     print(f"mode {a.mode}, {a.threads} threads, {a.precision}, {a.blocks} blocks each, ms per "
           f"{'force call' if a.mode == 'forces' else 'step'}:")
     ref = None
+    base = np.array(times[a.variants[0]])
     for name in a.variants:
         t = sorted(times[name])
         mn, md = t[0], t[len(t) // 2]
         ref = ref or (mn, md)
+        # each block's time over the first variant's in the same round (neighbours in time, so the
+        # machine's drift between minutes cancels): their median and quartiles
+        q1, q2, q3 = np.percentile(np.array(times[name]) / base, [25, 50, 75])
         print(f"  {name:11s} min {mn:.3f}  median {md:.3f}   ratio to {a.variants[0]}: min {mn / ref[0]:.3f}, "
-              f"median {md / ref[1]:.3f}")
+              f"median {md / ref[1]:.3f}; paired: median {q2:.3f} (quartiles {q1:.3f}-{q3:.3f})")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,9 @@ reverse lists and the stamped pair store. References:
 - determinism: the same beads in another memory order give the same bits, per pid, over 40 steps
   with contact history (each bead sums its pairs in pid order), and so do the narrowest and the
   widest list margin;
+- the cells' order (cell_order, also the beads' memory order after a reorder): a bijection onto
+  0..n_cells-1 for grids of any shape, row-major when asked, consecutive columns of a 2^k square
+  side by side (the Hilbert curve's defining property), and a reorder leaves the beads sorted by it;
 - the guards: an own list beyond its capacity, a full pair store and more own contacts than
   history slots set their flags, and the
   run stops with a message that names the limit.
@@ -19,7 +22,7 @@ import pytest
 
 from dem_helpers import GLASS, TABLE1, scene_from, started_model
 from dpib_taichi.errors import RunFailure
-from dpib_taichi.physics.dem.solver import BIG, DEM, F_NEIGHBOURS, F_OVERFLOW
+from dpib_taichi.physics.dem.solver import BIG, DEM, F_NEIGHBOURS, F_OVERFLOW, cell_order
 from dpib_taichi.simulation import Simulation
 
 N = 150
@@ -255,3 +258,47 @@ def test_fused_steps_give_the_bits_of_single_steps(model):
     assert builds[0] == builds[1] >= 5  # (the reorders at steps 7, 14, ..., 35 force a build each)
     for k in runs[0]:
         np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
+
+
+def _cell_index(grid, order, cc):
+    col_stride, fast, rank = order
+    return rank[cc @ np.asarray(col_stride)] * grid[fast] + cc[:, fast]
+
+
+@pytest.mark.parametrize("grid", [(28, 28, 28), (30, 30, 60), (5, 3, 2), (2, 1, 5), (1, 1, 1), (7, 16, 9)])
+def test_cell_order_is_a_bijection(grid):
+    cc = np.stack(np.meshgrid(*[np.arange(g) for g in grid], indexing="ij"), -1).reshape(-1, 3)
+    for order in (cell_order(grid), cell_order(grid, curve=False), cell_order(grid, fast=0, curve=False)):
+        c = _cell_index(grid, order, cc)
+        assert np.array_equal(np.sort(c), np.arange(int(np.prod(grid))))
+    # row-major when asked: x fastest, z slowest
+    c = _cell_index(grid, cell_order(grid, fast=0, curve=False), cc)
+    assert np.array_equal(c, (cc[:, 2] * grid[1] + cc[:, 1]) * grid[0] + cc[:, 0])
+
+
+def test_cell_order_columns_follow_a_hilbert_curve():
+    """On a 16 x 16 x 4 grid (columns along z, the axis of fewest cells) consecutive columns are
+    side by side: each step along the curve moves one cell in x or in y."""
+    grid = (16, 16, 4)
+    col_stride, fast, rank = cell_order(grid)
+    assert fast == 2
+    q = np.empty(256, int)
+    q[rank] = np.arange(256)  # the column at each position along the curve
+    xy = np.stack([q % 16, q // 16], -1)
+    assert np.all(np.abs(np.diff(xy, axis=0)).sum(axis=1) == 1)
+
+
+def test_reorder_sorts_the_beads_by_cell_order(model):
+    m, _ = model
+    _load(m, np.random.default_rng(5).permutation(N))
+    d = m.dem
+    d.reorder()
+    n = d.n[None]
+    grid = np.asarray(d.grid_shape)
+    cc = np.clip(np.floor(d.x.to_numpy()[:n] * d.inv_h[None].to_numpy()).astype(int), 0, grid - 1)
+    c = _cell_index(grid, cell_order(tuple(grid)), cc)
+    assert np.all(np.diff(c) >= 0)
+    # and each cell's beads in pid order
+    pid = d.pid.to_numpy()[:n]
+    same = np.diff(c) == 0
+    assert np.all(np.diff(pid)[same] > 0)

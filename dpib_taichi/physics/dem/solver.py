@@ -74,24 +74,51 @@ I_NAN, I_ESCAPE, I_OVERLAP = 0, 1, 2
 REDUCE_BLOCK = 1024
 
 
-def cell_strides(grid):
-    """Strides (s_x, s_y, s_z) of the binning cells' linear index c = cx s_x + cy s_y + cz s_z.
+def hilbert_index(m, a, b):
+    """Position of cell (a, b) along the 2-D Hilbert curve over an m x m square (m a power of 2)."""
+    d, s = 0, m // 2
+    while s > 0:
+        ra, rb = int(a & s > 0), int(b & s > 0)
+        d += s * s * ((3 * ra) ^ rb)
+        if rb == 0:  # turn the quadrant so that the curve continues within it
+            if ra == 1:
+                a, b = s - 1 - a, s - 1 - b
+            a, b = b, a
+        s //= 2
+    return d
+
+
+def cell_order(grid, fast=None, curve=True):
+    """The binning cells' linear index: c = rank[cc . col_stride] * grid[fast] + cc[fast].
 
     The index is also the beads' memory order after a reorder (permute), and the force loop
-    reads each partner's state wherever it lies: with a bead's neighbours within one slab of
-    the slowest axis, a slab of few beads keeps that window in cache. So the slowest axis
-    is the one of most cells (a tie goes to x, then y: beads settle along z, which rarely fills
-    its cells), the fastest the one of fewest of the other two (a tie goes to z). On the
-    benchmark bed (28^3 cells, the beads in the lowest 13 layers) this makes x slowest and z
-    fastest: a slab of ~1,200 beads where z slowest gave ~2,600 (benchmarks/RESULTS.md).
+    reads each partner's state wherever it lies, so the order decides how much of it is still
+    in cache. Cells form columns along the `fast` axis (default: the axis of fewest cells, a
+    tie going to z, then y: beads settle along z and rarely fill it), and the columns follow
+    a 2-D Hilbert curve over the other two axes (curve=False: row-major, the higher axis
+    slowest), which keeps most of a bead's partners within a few hundred beads in memory and
+    every cell's column neighbours close along the curve. On the benchmark bed (28^3 cells,
+    the beads in the lowest 13 layers) 88% of the listed pairs lie within 512 beads of each
+    other; the row-major order of x fastest and z slowest had 62% and the rest ~2,700 apart.
     Bits do not depend on it (each bead's sums have a fixed order whatever the memory order).
+    Returns (col_stride, fast, rank): rank[q] for the column q = cc . col_stride.
     """
-    slow = max((0, 1, 2), key=lambda a: (grid[a], -a))
-    fast = min((a for a in (0, 1, 2) if a != slow), key=lambda a: (grid[a], -a))
-    mid = 3 - slow - fast
-    stride = [0, 0, 0]
-    stride[fast], stride[mid], stride[slow] = 1, grid[fast], grid[fast] * grid[mid]
-    return stride
+    if fast is None:
+        fast = min((0, 1, 2), key=lambda k: (grid[k], -k))
+    a, b = [k for k in (0, 1, 2) if k != fast]  # b the higher axis: the slower one when row-major
+    col_stride = [0, 0, 0]
+    col_stride[a], col_stride[b] = 1, grid[a]
+    qa, qb = np.meshgrid(np.arange(grid[a]), np.arange(grid[b]), indexing="xy")  # column q = qb * g_a + qa
+    if curve:
+        m = 1
+        while m < max(grid[a], grid[b]):
+            m *= 2
+        key = np.array([hilbert_index(m, int(u), int(v)) for u, v in zip(qa.ravel(), qb.ravel())])
+    else:
+        key = np.arange(qa.size)
+    rank = np.empty(key.size, np.int32)
+    rank[np.argsort(key, kind="stable")] = np.arange(key.size, dtype=np.int32)
+    return col_stride, fast, rank
 
 
 @ti.func
@@ -203,7 +230,10 @@ class DEM:
         # run-time parameters
         self.n = ti.field(ti.i32, ())
         self.grid = ti.Vector.field(3, ti.i32, ())
-        self.cell_stride = ti.Vector.field(3, ti.i32, ())  # cell (cx, cy, cz) -> index cc . stride
+        # cell (cx, cy, cz) -> index col_rank[cc . col_stride] * grid[fast] + cc[fast] (cell_order)
+        self.col_stride = ti.Vector.field(3, ti.i32, ())
+        self.fast_axis = ti.Vector.field(3, ti.i32, ())  # the unit vector of the fast axis
+        self.col_rank = ti.field(ti.i32, C)
         self.inv_h = ti.Vector.field(3, float, ())
         self.box = ti.Vector.field(3, float, ())
         self.per_on = ti.field(ti.i32, 3)  # 1 on a periodic axis (periodic DEM only)
@@ -263,7 +293,10 @@ class DEM:
         if short:
             raise ValueError(f"periodic axes need >= 3 binning cells of {reach:.4g} m: {short}")
         self.grid[None] = grid
-        self.cell_stride[None] = cell_strides(grid)
+        col_stride, fast, rank = cell_order(grid)
+        self.col_stride[None] = col_stride
+        self.fast_axis[None] = [int(k == fast) for k in range(3)]
+        self.col_rank.from_numpy(np.concatenate([rank, np.zeros(self.cell_capacity - rank.size, np.int32)]))
         for a in range(3):
             self.per_on[a] = per[a]
         self.inv_h[None] = [grid[i] / box[i] for i in range(3)]
@@ -346,6 +379,12 @@ class DEM:
         return ti.max(ti.min(c, g - 1), 0)
 
     @ti.func
+    def cell_index(self, cc):
+        """Linear index of the binning cell cc (cell_order). Reads col_stride, fast_axis, col_rank, grid."""
+        f = self.fast_axis[None]
+        return self.col_rank[cc.dot(self.col_stride[None])] * self.grid[None].dot(f) + cc.dot(f)
+
+    @ti.func
     def own_entries(self, i):
         """Bead i's packed own list: the entries e in [a, b) (capped at the pair store's size,
         so a store that overflowed at the build is never read past its end)."""
@@ -379,13 +418,12 @@ class DEM:
     def bin(self):
         """Counting sort into cells. Reads x, pid; writes cell_count, cell_start, cell_list, cell_id, cell_rank."""
         g = self.grid[None]
-        stride = self.cell_stride[None]
         nc = g[0] * g[1] * g[2]
         n = self.n[None]
         for c in range(nc):
             self.cell_count[c] = 0
         for i in range(n):
-            c = self.cell_coords(self.x[i]).dot(stride)
+            c = self.cell_index(self.cell_coords(self.x[i]))
             self.cell_id[i] = c
             self.cell_rank[i] = ti.atomic_add(self.cell_count[c], 1)
         self._exclusive_scan(self.cell_count, self.cell_start, self.block_off, nc)  # cell_start[nc] = n
@@ -736,7 +774,6 @@ class DEM:
         inbox_stamp, stamp, x_ref, rebuild, flags.
         """
         g = self.grid[None]
-        stride = self.cell_stride[None]
         extra = self.margin[None]
         NB = ti.static(self.max_neighbours)
         P = ti.static(self.pair_capacity)
@@ -758,7 +795,7 @@ class DEM:
                             if self.per_on[1]:
                                 ny_ = (ny_ + g[1]) % g[1]
                         if 0 <= nx_ < g[0] and 0 <= ny_ < g[1] and 0 <= nz_ < g[2] and ri > 0.0:
-                            c = nx_ * stride[0] + ny_ * stride[1] + nz_ * stride[2]
+                            c = self.cell_index(ti.Vector([nx_, ny_, nz_]))
                             # each cell's beads are in pid order (bin()): walk down from the
                             # highest and stop at the first pid not above i's
                             k = self.cell_start[c + 1] - 1
