@@ -248,10 +248,17 @@ def cmd_run(args) -> int:
               f"{sim.compile_seconds:.2f} s first step (compile)")
     if scene.data["output"]["plots"]:
         plots = os.path.join(out, "plots")
+        written = None
         if scene.has("intruder"):
+            from .analysis.kinematics import NoContact
             from .analysis.plots import plot_run
-            written = plot_run(path, plots)
-        else:
+            try:
+                written = plot_run(path, plots)
+            except NoContact as exc:
+                if not args.quiet:
+                    print(f"note: {path}: no intruder plots, their clock starts at the first contact "
+                          f"({exc}); plotting its /series diagnostics instead")
+        if written is None:
             written = plot_series(path, plots)
         if not args.quiet:
             print(f"plots            {len(written)} PNG files in {plots}")
@@ -415,15 +422,25 @@ def cmd_plot(args) -> int:
     base = args.runs if os.path.isdir(args.runs) else os.path.dirname(os.path.abspath(args.runs))
     out = args.out or os.path.join(base, "plots")
     written = []
+    series_only = []  # intruder runs that ended before the first contact
     if with_intruder:
+        from .analysis.kinematics import NoContact, load_run, run_kinematics
         from .analysis.plots import plot_run, plot_sweep
-        if len(with_intruder) == 1 and not os.path.isdir(args.runs):
-            written += plot_run(with_intruder[0], out)
-        else:
-            written += plot_sweep(with_intruder, out)
+        kins = []
+        for r in with_intruder:
+            try:
+                kins.append(run_kinematics(load_run(r)))
+            except NoContact as exc:  # its analysis clock starts at the first contact
+                print(f"note: {r}: no intruder plots ({exc}); plotting its /series diagnostics instead")
+                series_only.append(r)
+        if len(kins) == 1 and not os.path.isdir(args.runs):
+            written += plot_run(kins[0], out)
+        elif kins:
+            written += plot_sweep(kins, out)
     for r in dem_only:
         print(f"note: {r} has no /intruder group (a DEM-only run): plotting its /series "
               "diagnostics (kinetic energy, max overlap, elastic energy) instead")
+    for r in sorted(dem_only + series_only, key=runs.index):
         stem = (os.path.basename(os.path.dirname(os.path.abspath(r))) if os.path.basename(r) == "run.h5"
                 else os.path.splitext(os.path.basename(r))[0])
         prefix = "series_" if len(runs) == 1 else f"{stem}_series_"

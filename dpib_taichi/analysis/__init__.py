@@ -11,13 +11,13 @@ numpy, h5py and matplotlib only; no Taichi (importing this package never starts 
 """
 from .kd_fit import (KDFit, fit_kd, kd_acceleration, kd_integrate, kd_penetration_depth,
                      kd_v2_of_depth, uehara_depth)
-from .kinematics import (Kinematics, RunData, analyse_run, bed_surface_from_particles,
+from .kinematics import (Kinematics, NoContact, RunData, analyse_run, bed_surface_from_particles,
                          compute_kinematics, first_contact, force_ratio_stats, intruder_mass,
                          load_run, rest_time, run_kinematics, stopping_time, summary,
                          write_summary_csv)
 
 __all__ = [
-    "KDFit", "Kinematics", "RunData", "analyse_run", "bed_surface_from_particles",
+    "KDFit", "Kinematics", "NoContact", "RunData", "analyse_run", "bed_surface_from_particles",
     "first_contact", "fit_kd", "force_ratio_stats", "intruder_mass", "kd_acceleration",
     "kd_integrate", "kd_penetration_depth", "kd_v2_of_depth", "compute_kinematics", "load_run",
     "rest_time", "run_kinematics", "stopping_time", "summary", "uehara_depth",

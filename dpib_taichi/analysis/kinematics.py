@@ -241,6 +241,11 @@ def load_run(path, bed_surface: float | None = None, surface_method: str = "prof
 # ----------------------------------------------------------------------------- kinematics
 
 
+class NoContact(ValueError):
+    """The record has no first contact (the run ended before the intruder reached the bed):
+    the analysis, whose clock starts at the contact, has nothing to measure."""
+
+
 def first_contact(t, z_centre, force_contact, bed_surface: float, radius: float,
                   method: str = "auto", force_tol: float = 0.0):
     """Time of first contact; returns (t_contact s, row index, source).
@@ -266,11 +271,12 @@ def first_contact(t, z_centre, force_contact, bed_surface: float, radius: float,
         if method == "force":
             raise ValueError("first_contact: the contact force is zero in every row")
     if not math.isfinite(bed_surface):
-        raise ValueError("first_contact: no contact force and no bed-surface height")
+        raise NoContact("first_contact: no contact force and no bed-surface height")
     gap = np.asarray(z_centre, dtype=float) - radius - bed_surface
     hit = np.nonzero(gap <= 0.0)[0]
     if not hit.size:
-        raise ValueError("first_contact: the intruder never reaches the bed surface")
+        raise NoContact(f"first_contact: the intruder never reaches the bed surface (record up to "
+                        f"t = {float(t[-1]):.6g} s, lowest gap {float(gap.min()):.3g} m)")
     i = int(hit[0])
     if i == 0 or gap[i] == gap[i - 1]:
         return float(t[i]), i, "geometry"

@@ -87,3 +87,19 @@ def test_second_run_reuses_the_bed_and_resume_is_bit_exact(setup):
             assert np.array_equal(a["intruder"][k][...], b["intruder"][k][...]), k
         for k in a["checkpoint"]:
             assert np.array_equal(a["checkpoint"][k][...], b["checkpoint"][k][...]), k
+
+
+def test_run_that_ends_before_contact_plots_its_series(setup):
+    """A run that stops before the intruder reaches the bed (0.2 ms; the gap of 0.5 mm closes at
+    1 m/s in 0.5 ms) has no first contact, so no intruder plots (their clock starts there): `dpib
+    run` and `dpib plot` say so and plot the /series diagnostics, exit 0, no traceback."""
+    tmp, env, args, _, _ = setup
+    early = tmp / "early"
+    p = dpib("run", "scenes/crater.toml", "--out", str(early), *args, "--set", "time.end=0.0002", env=env)
+    assert "Traceback" not in p.stderr
+    assert "no intruder plots" in p.stdout and "never reaches the bed surface" in p.stdout
+    assert (early / "plots" / "series_kinetic_energy.png").stat().st_size > 0
+    assert not (early / "plots" / "z_t.png").exists()
+    q = dpib("plot", str(early / "run.h5"), "--out", str(tmp / "early_plots"), env=env)
+    assert "Traceback" not in q.stderr and "no intruder plots" in q.stdout
+    assert (tmp / "early_plots" / "series_kinetic_energy.png").stat().st_size > 0
