@@ -164,7 +164,8 @@ def _collision(steps_per_tc: int, wall: bool, precision: str):
     for s in range(n):
         m.step()
         if s in keep:
-            got[s] = (m.dem.x.to_numpy()[:2].astype(np.float64), m.dem.v.to_numpy()[:2].astype(np.float64))
+            a = m.dem.arrays()  # by pid (the memory order changes at each reorder)
+            got[s] = (a["position"].astype(np.float64), a["velocity"].astype(np.float64))
     wall_s = time.perf_counter() - t0
 
     def delta(x):

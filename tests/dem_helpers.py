@@ -56,14 +56,16 @@ def started_model(scene):
 
 
 def track(m, steps, every=1):
-    """Run steps; return arrays (k, n, 3) of position, velocity, angular velocity and forces per sample."""
+    """Run steps; return arrays (k, n, 3) of position, velocity, angular velocity and forces per
+    sample, bead b in row b being the bead of pid b (the memory order changes at each reorder)."""
     xs, vs, ws, fs = [], [], [], []
     n = m.dem.n[None]
     for s in range(steps):
         m.step()
         if (s + 1) % every == 0:
-            xs.append(m.dem.x.to_numpy()[:n].copy())
-            vs.append(m.dem.v.to_numpy()[:n].copy())
-            ws.append(m.dem.w.to_numpy()[:n].copy())
-            fs.append(m.dem.f.to_numpy()[:n].copy())
+            order = np.argsort(m.dem.pid.to_numpy()[:n])
+            xs.append(m.dem.x.to_numpy()[:n][order])
+            vs.append(m.dem.v.to_numpy()[:n][order])
+            ws.append(m.dem.w.to_numpy()[:n][order])
+            fs.append(m.dem.f.to_numpy()[:n][order])
     return np.array(xs), np.array(vs), np.array(ws), np.array(fs)
