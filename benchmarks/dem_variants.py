@@ -44,6 +44,10 @@ Variants (not physics: ceilings and costs of parts; only `base` is the code):
               z slowest, as before cell_order() (the same bits)
   slabs       the cells' columns along the fast axis in row-major order, not along the Hilbert
               curve (slabs of the slowest axis; the same bits)
+  inboxaos    each inbox entry's stamp beside its force and torque (one struct), not in an
+              array of its own (the same bits)
+  tasks1024   the two force passes split into tasks of 1,024 beads (tasks256: 256) that the threads
+              take as they come free; Taichi's CPU default is one task per thread (the same bits)
   blocked     pass 1 as a parallel loop over blocks of 64 beads, each block a serial loop
               (blocked16, blocked256: 16, 256): Taichi's CPU loop calls the body once per
               iteration through a pointer; in a block the constants and field bases can stay
@@ -186,6 +190,20 @@ EDITS = {
                   "        col_stride, fast, rank = cell_order(grid, fast=0, curve=False)\n")],
     "slabs": [("        col_stride, fast, rank = cell_order(grid)\n",
                "        col_stride, fast, rank = cell_order(grid, curve=False)\n")],
+    "inboxaos": [("""        self.inbox = ti.Vector.field(6, float, P)  # (force, torque) on the partner
+        self.inbox_stamp = ti.field(ti.i32, P)
+""", """        self.inbox = ti.Vector.field(6, float)  # (force, torque) on the partner
+        self.inbox_stamp = ti.field(ti.i32)
+        ti.root.dense(ti.i, P).place(self.inbox, self.inbox_stamp)
+""")],
+    "tasks1024": [("        for i in range(self.n[None]):  # pass 1\n",
+                   "        ti.loop_config(block_dim=1024)\n        for i in range(self.n[None]):  # pass 1\n"),
+                  ("        for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order\n",
+                   "        ti.loop_config(block_dim=1024)\n        for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order\n")],
+    "tasks256": [("        for i in range(self.n[None]):  # pass 1\n",
+                  "        ti.loop_config(block_dim=256)\n        for i in range(self.n[None]):  # pass 1\n"),
+                 ("        for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order\n",
+                  "        ti.loop_config(block_dim=256)\n        for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order\n")],
     "base": [],
 }
 
