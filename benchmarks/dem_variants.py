@@ -9,7 +9,8 @@ applied (each edit must match the source exactly once, so a solver that has
 changed since stops here with the edit's name). All variants are built in one
 process on the benchmark bed of dem_throughput.py (32,768 beads; its cache
 must exist: run dem_throughput.py once), and timed in interleaved blocks so that
-the machine's drift between minutes falls on all of them alike; min and median
+the machine's drift between minutes falls on all of them alike (in a new random order each
+round, so that no variant always runs first); min and median
 of the blocks are printed with their ratios to the first variant, and the median (and
 quartiles) of the paired ratios: each block over the first variant's block of the same round.
 
@@ -46,8 +47,8 @@ Variants (not physics: ceilings and costs of parts; only `base` is the code):
               curve (slabs of the slowest axis; the same bits)
   inboxaos    each inbox entry's stamp beside its force and torque (one struct), not in an
               array of its own (the same bits)
-  tasks1024   the two force passes split into tasks of 1,024 beads (tasks256: 256) that the threads
-              take as they come free; Taichi's CPU default is one task per thread (the same bits)
+  control     the solver as it is, under another name: the method's own spread (two copies of
+              the same code, their fields in different places)
   blocked     pass 1 as a parallel loop over blocks of 64 beads, each block a serial loop
               (blocked16, blocked256: 16, 256): Taichi's CPU loop calls the body once per
               iteration through a pointer; in a block the constants and field bases can stay
@@ -196,14 +197,8 @@ EDITS = {
         self.inbox_stamp = ti.field(ti.i32)
         ti.root.dense(ti.i, P).place(self.inbox, self.inbox_stamp)
 """)],
-    "tasks1024": [("        for i in range(self.n[None]):  # pass 1\n",
-                   "        ti.loop_config(block_dim=1024)\n        for i in range(self.n[None]):  # pass 1\n"),
-                  ("        for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order\n",
-                   "        ti.loop_config(block_dim=1024)\n        for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order\n")],
-    "tasks256": [("        for i in range(self.n[None]):  # pass 1\n",
-                  "        ti.loop_config(block_dim=256)\n        for i in range(self.n[None]):  # pass 1\n"),
-                 ("        for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order\n",
-                  "        ti.loop_config(block_dim=256)\n        for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order\n")],
+    "control": [("        for i in range(self.n[None]):  # pass 1\n",
+                 "        for i in range(self.n[None]):  # pass 1 (control: the same code)\n")],
     "base": [],
 }
 
@@ -292,8 +287,10 @@ def main(argv=None):
         ti.sync()
         models.append(m)
     times = {name: [] for name in a.variants}
+    rng = np.random.default_rng(0)
     for _ in range(a.blocks):
-        for name, m in zip(a.variants, models):
+        for q in rng.permutation(len(models)):  # a new order each round: no variant always first
+            name, m = a.variants[q], models[q]
             ti.sync()
             t0 = time.perf_counter()
             if a.mode == "forces":
