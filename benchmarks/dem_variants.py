@@ -280,6 +280,8 @@ def main(argv=None):
         m.dem.prime(m.dt)
         m.step_index = 0
         m.step()
+        m.dem.reorder()  # the beads in the variant's cell order from the start (forces mode never reorders)
+        m.step()
         if a.mode == "forces":
             m.dem.forces(m.dt, 0)
         else:

@@ -7,7 +7,7 @@ allocated or compiled for physics a scene omits.
 
 Step order. The clock counts DEM steps dt; a flow step dt_f = n_sub dt starts at
 every step index that is a multiple of n_sub:
-    [every reorder_steps steps] reorder beads by cell (locality; results unchanged)
+    [every reorder_steps steps] reorder beads by cell (locality; the DEM's bits unchanged)
     [flow step, at t^n with the beads at t^n]
         1. eps_old <- eps; eps <- voidage of the beads (CIC);
            continuity sees d(eps)/dt over the previous flow step (lagged by one)

@@ -57,7 +57,7 @@ def started_model(scene):
 
 def track(m, steps, every=1):
     """Run steps; return arrays (k, n, 3) of position, velocity, angular velocity and forces per
-    sample, bead b in row b being the bead of pid b (the memory order changes at each reorder)."""
+    sample, the beads' rows in pid order (the memory order changes at each reorder)."""
     xs, vs, ws, fs = [], [], [], []
     n = m.dem.n[None]
     for s in range(steps):

@@ -275,8 +275,9 @@ def first_contact(t, z_centre, force_contact, bed_surface: float, radius: float,
     gap = np.asarray(z_centre, dtype=float) - radius - bed_surface
     hit = np.nonzero(gap <= 0.0)[0]
     if not hit.size:
-        raise NoContact(f"first_contact: the intruder never reaches the bed surface (record up to "
-                        f"t = {float(t[-1]):.6g} s, lowest gap {float(gap.min()):.3g} m)")
+        where = (f" (record up to t = {float(t[-1]):.6g} s, lowest gap {float(gap.min()):.3g} m)"
+                 if t.size and gap.size else " (an empty record)")
+        raise NoContact("first_contact: the intruder never reaches the bed surface" + where)
     i = int(hit[0])
     if i == 0 or gap[i] == gap[i - 1]:
         return float(t[i]), i, "geometry"

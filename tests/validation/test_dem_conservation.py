@@ -71,9 +71,10 @@ def test_cluster_conserves_momentum():
                          velocities=vel.tolist()),
                     TABLE1, dict(end=1.0))
     m = started_model(sc)
-    mass = m.dem.mass.to_numpy()[:64]
-    p0 = (mass[:, None] * m.dem.v.to_numpy()[:64]).sum(axis=0)
-    scale = (mass * np.linalg.norm(m.dem.v.to_numpy()[:64], axis=1)).sum()
+    mass = m.dem.mass.to_numpy()[:64][np.argsort(m.dem.pid.to_numpy()[:64])]  # by pid, as track() returns v
+    v0 = m.dem.arrays()["velocity"]
+    p0 = (mass[:, None] * v0).sum(axis=0)
+    scale = (mass * np.linalg.norm(v0, axis=1)).sum()
     x, v, _, _ = track(m, 400, every=20)
     p = (mass[None, :, None] * v).sum(axis=1)
     assert np.all(x > R) and np.all(x < 0.004 - R), "the cluster touched a wall"

@@ -75,17 +75,21 @@ REDUCE_BLOCK = 1024
 
 
 def hilbert_index(m, a, b):
-    """Position of cell (a, b) along the 2-D Hilbert curve over an m x m square (m a power of 2)."""
-    d, s = 0, m // 2
+    """Position of cell (a, b) along the 2-D Hilbert curve over an m x m square (m a power of 2);
+    a, b integers or integer arrays of the same shape (then an array of positions)."""
+    a, b = np.array(a, dtype=np.int64), np.array(b, dtype=np.int64)
+    d = np.zeros(np.broadcast(a, b).shape, np.int64)
+    s = m // 2
     while s > 0:
-        ra, rb = int(a & s > 0), int(b & s > 0)
+        ra, rb = (a & s > 0).astype(np.int64), (b & s > 0).astype(np.int64)
         d += s * s * ((3 * ra) ^ rb)
-        if rb == 0:  # turn the quadrant so that the curve continues within it
-            if ra == 1:
-                a, b = s - 1 - a, s - 1 - b
-            a, b = b, a
+        # turn the quadrant so that the curve continues within it (only bits below s are read on)
+        flip = (rb == 0) & (ra == 1)
+        a, b = np.where(flip, s - 1 - a, a), np.where(flip, s - 1 - b, b)
+        swap = rb == 0
+        a, b = np.where(swap, b, a), np.where(swap, a, b)
         s //= 2
-    return d
+    return d if d.ndim else int(d)
 
 
 def cell_order(grid, fast=None, curve=True):
@@ -100,7 +104,8 @@ def cell_order(grid, fast=None, curve=True):
     every cell's column neighbours close along the curve. On the benchmark bed (28^3 cells,
     the beads in the lowest 13 layers) 88% of the listed pairs lie within 512 beads of each
     other; the row-major order of x fastest and z slowest had 62% and the rest ~2,700 apart.
-    Bits do not depend on it (each bead's sums have a fixed order whatever the memory order).
+    The DEM's bits do not depend on it (each bead's sums have a fixed order whatever the memory
+    order); the intruder's contact sum runs over beads in memory order, so its last bits do.
     Returns (col_stride, fast, rank): rank[q] for the column q = cc . col_stride.
     """
     if fast is None:
@@ -113,7 +118,7 @@ def cell_order(grid, fast=None, curve=True):
         m = 1
         while m < max(grid[a], grid[b]):
             m *= 2
-        key = np.array([hilbert_index(m, int(u), int(v)) for u, v in zip(qa.ravel(), qb.ravel())])
+        key = hilbert_index(m, qa.ravel(), qb.ravel())
     else:
         key = np.arange(qa.size)
     rank = np.empty(key.size, np.int32)
