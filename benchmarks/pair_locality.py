@@ -44,8 +44,8 @@ def pairs_within(x, r, margin, h, grid):
 
 def memory_position(cc, grid, order):
     """Each bead's index after a reorder in the given cell order (cells, then pid within a cell)."""
-    col_stride, fast, rank = order
-    c = rank[cc @ np.asarray(col_stride)] * grid[fast] + cc[:, fast]
+    from dpib_taichi.physics.dem.solver import cell_indices
+    c = cell_indices(grid, cc, order)
     pos = np.empty(len(c), np.int64)
     pos[np.lexsort((np.arange(len(c)), c))] = np.arange(len(c))
     return pos

@@ -22,7 +22,7 @@ import pytest
 
 from dem_helpers import GLASS, TABLE1, scene_from, started_model
 from dpib_taichi.errors import RunFailure
-from dpib_taichi.physics.dem.solver import BIG, DEM, F_NEIGHBOURS, F_OVERFLOW, cell_order
+from dpib_taichi.physics.dem.solver import BIG, DEM, F_NEIGHBOURS, F_OVERFLOW, cell_indices, cell_order
 from dpib_taichi.simulation import Simulation
 
 N = 150
@@ -260,19 +260,14 @@ def test_fused_steps_give_the_bits_of_single_steps(model):
         np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
 
 
-def _cell_index(grid, order, cc):
-    col_stride, fast, rank = order
-    return rank[cc @ np.asarray(col_stride)] * grid[fast] + cc[:, fast]
-
-
 @pytest.mark.parametrize("grid", [(28, 28, 28), (30, 30, 60), (5, 3, 2), (2, 1, 5), (1, 1, 1), (7, 16, 9)])
 def test_cell_order_is_a_bijection(grid):
     cc = np.stack(np.meshgrid(*[np.arange(g) for g in grid], indexing="ij"), -1).reshape(-1, 3)
     for order in (cell_order(grid), cell_order(grid, curve=False), cell_order(grid, fast=0, curve=False)):
-        c = _cell_index(grid, order, cc)
+        c = cell_indices(grid, cc, order)
         assert np.array_equal(np.sort(c), np.arange(int(np.prod(grid))))
     # row-major when asked: x fastest, z slowest
-    c = _cell_index(grid, cell_order(grid, fast=0, curve=False), cc)
+    c = cell_indices(grid, cc, cell_order(grid, fast=0, curve=False))
     assert np.array_equal(c, (cc[:, 2] * grid[1] + cc[:, 1]) * grid[0] + cc[:, 0])
 
 
@@ -296,7 +291,7 @@ def test_reorder_sorts_the_beads_by_cell_order(model):
     n = d.n[None]
     grid = np.asarray(d.grid_shape)
     cc = np.clip(np.floor(d.x.to_numpy()[:n] * d.inv_h[None].to_numpy()).astype(int), 0, grid - 1)
-    c = _cell_index(grid, cell_order(tuple(grid)), cc)
+    c = cell_indices(tuple(grid), cc)
     assert np.all(np.diff(c) >= 0)
     # and each cell's beads in pid order
     pid = d.pid.to_numpy()[:n]

@@ -126,6 +126,14 @@ def cell_order(grid, fast=None, curve=True):
     return col_stride, fast, rank
 
 
+def cell_indices(grid, cc, order=None):
+    """numpy form of DEM.cell_index: the linear indices of the cells cc (an (n, 3) integer array)
+    in `order` (a cell_order() result; default: cell_order(grid))."""
+    col_stride, fast, rank = cell_order(grid) if order is None else order
+    cc = np.asarray(cc)
+    return rank[cc @ np.asarray(col_stride)] * grid[fast] + cc[:, fast]
+
+
 @ti.func
 def finite3(a):
     """True when all three components are finite. NaN and inf are tested on the bits
