@@ -192,11 +192,11 @@ def make_bed(n: int, footprint: float, seed: int = SEED):
     return pos, diam, (L, L, height), k
 
 
-def count_contacts(pos, diam, box):
-    """Bead-bead pairs with overlap > 0 and beads touching a wall (cell grid, numpy only)."""
+def pairs_within(pos, r, box, margin=0.0):
+    """All bead pairs (i, j), i < j, with |x_i - x_j| < r_i + r_j + margin: arrays (i, j) (cell grid,
+    numpy only)."""
     n = pos.shape[0]
-    r = 0.5 * diam
-    cell = float(diam.max()) * 1.0001
+    cell = (2.0 * float(r.max()) + margin) * 1.0001
     g = np.maximum(1, (np.asarray(box) / cell).astype(np.int64))
     c = np.minimum((pos / cell).astype(np.int64), g - 1)
     key = (c[:, 2] * g[1] + c[:, 1]) * g[0] + c[:, 0]
@@ -207,8 +207,7 @@ def count_contacts(pos, diam, box):
     K = int(rank.max()) + 1
     tab = np.full((int(np.prod(g)), K), -1, dtype=np.int64)
     tab[ks, rank] = order
-    per_bead = np.zeros(n, dtype=np.int64)
-    pairs = 0
+    out_i, out_j = [], []
     chunk = 262_144
     for lo in range(0, n, chunk):
         idx = np.arange(lo, min(n, lo + chunk))
@@ -224,11 +223,21 @@ def count_contacts(pos, diam, box):
                     ok = (cand > idx[:, None]) & inside[:, None]
                     j = np.where(ok, cand, 0)
                     d2 = ((pos[idx][:, None, :] - pos[j]) ** 2).sum(axis=2)
-                    s = r[idx][:, None] + r[j]
+                    s = r[idx][:, None] + r[j] + margin
                     hit = ok & (d2 < s * s)
-                    pairs += int(hit.sum())
-                    per_bead[idx] += hit.sum(axis=1)
-                    np.add.at(per_bead, j[hit], 1)
+                    ii, kk = np.nonzero(hit)
+                    out_i.append(idx[ii])
+                    out_j.append(j[ii, kk])
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+def count_contacts(pos, diam, box):
+    """Bead-bead pairs with overlap > 0 and beads touching a wall (cell grid, numpy only)."""
+    n = pos.shape[0]
+    r = 0.5 * diam
+    pi, pj = pairs_within(pos, r, box)
+    pairs = int(pi.size)
+    per_bead = np.bincount(pi, minlength=n) + np.bincount(pj, minlength=n)
     lo_ = pos - r[:, None]
     hi_ = np.asarray(box) - pos - r[:, None]
     wall = (lo_ < 0).sum(axis=1) + (hi_[:, :2] < 0).sum(axis=1)  # five walls, top open

@@ -4,7 +4,7 @@
 
 On the benchmark bed of dem_throughput.py (32,768 beads; its cache must exist), the pairs a
 half list holds at a list margin of --margin metres beyond contact (default 0.05 mm = 0.1 d, where
-the adaptive margin settles on this bed) are found by brute force over a cell grid; each cell
+the adaptive margin settles on this bed) are found over a cell grid (dem_throughput.pairs_within); each cell
 order of physics/dem/solver.cell_order (the order the beads take at a reorder: by cell, each
 cell's beads in pid order) gives every bead a memory position, and the script prints the
 median, 90th and 99th percentile of |position_i - position_j| over the pairs and the shares
@@ -20,26 +20,6 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
-
-
-def pairs_within(x, r, margin, h, grid):
-    """All (i, j), i < j, with |x_i - x_j| < r_i + r_j + margin (cells of size h >= reach)."""
-    cc = np.minimum((x / h).astype(np.int64), np.asarray(grid) - 1)
-    key = (cc[:, 2] * grid[1] + cc[:, 1]) * grid[0] + cc[:, 0]
-    order = np.argsort(key, kind="stable")
-    start = np.searchsorted(key[order], np.arange(int(np.prod(grid)) + 1))
-    out = []
-    for d in np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij"), -1).reshape(-1, 3):
-        q = cc + d
-        ok = np.all((q >= 0) & (q < np.asarray(grid)), axis=1)
-        kq = (q[:, 2] * grid[1] + q[:, 1]) * grid[0] + q[:, 0]
-        for i in np.nonzero(ok)[0]:
-            js = order[start[kq[i]]:start[kq[i] + 1]]
-            js = js[js > i]
-            if js.size:
-                near = np.linalg.norm(x[js] - x[i], axis=1) < r[i] + r[js] + margin
-                out.extend((i, j) for j in js[near])
-    return np.array(out)
 
 
 def memory_position(cc, grid, order):
@@ -69,7 +49,7 @@ def main(argv=None):
     scene = load_scene(text=toml_text.dumps(B.scene_dict([float(v) for v in box])), place=False)
     grid = tuple(int(g) for g in scene.derived["cells"])  # the DEM's binning grid (configure)
     h = box / np.asarray(grid)
-    P = pairs_within(x, r, a.margin, float(h.min()), tuple(int(v) for v in np.floor(box / h.min())))
+    P = np.stack(B.pairs_within(x, r, box, a.margin), axis=1)
     cc = np.minimum((x / h).astype(np.int64), np.asarray(grid) - 1)
     print(f"{len(x)} beads, grid {grid}, {len(P) / len(x):.2f} listed pairs per bead at margin {a.margin:g} m")
     for name, order in (("row-major (x fastest, z slowest)", cell_order(grid, fast=0, curve=False)),
