@@ -483,22 +483,28 @@ def write_data(path, st):
         np.savetxt(fh, np.column_stack([ids, vel, om]), fmt=["%d"] + ["%.17g"] * 6)
 
 
-def run_lammps(a, st, scene, workdir):
-    lmp = shutil.which("lmp")
-    mpirun = shutil.which("mpirun")
-    if lmp is None or mpirun is None:
-        return None, "lmp or mpirun not found"
+def lammps_command(lmp, st, scene, workdir, steps, log):
+    """lmp's arguments for the bed st (written to workdir as a data file) and `steps` steps of
+    benchmarks/lammps/in.bed, logging to log; the caller puts mpirun (or a tool) in front."""
     data = os.path.join(workdir, f"bed_{st['diameter'].shape[0]}.data")
     write_data(data, st)
     p = lammps_params(scene)
     box = st["box"]
     var = dict(data=data, kn=p["kn"], kt=p["kt"], gn=p["gn"], gt=p["gt"], gnw=p["gnw"], gtw=p["gtw"], mu=p["mu"],
-               dt=DT, steps=a.steps, skin=0.1 * D_MEAN, lx=box[0], ly=box[1])
-    log = os.path.join(workdir, f"lammps_{st['diameter'].shape[0]}.log")
-    cmd = [mpirun, "--allow-run-as-root", "-np", str(a.lammps_np), lmp, "-in", os.path.join(HERE, "lammps", "in.bed"),
-           "-log", log, "-screen", "none"]
+               dt=DT, steps=steps, skin=0.1 * D_MEAN, lx=box[0], ly=box[1])
+    cmd = [lmp, "-in", os.path.join(HERE, "lammps", "in.bed"), "-log", log, "-screen", "none"]
     for k, v in var.items():
         cmd += ["-var", k, f"{v:.10g}" if isinstance(v, float) else str(v)]
+    return cmd
+
+
+def run_lammps(a, st, scene, workdir):
+    lmp = shutil.which("lmp")
+    mpirun = shutil.which("mpirun")
+    if lmp is None or mpirun is None:
+        return None, "lmp or mpirun not found"
+    log = os.path.join(workdir, f"lammps_{st['diameter'].shape[0]}.log")
+    cmd = [mpirun, "--allow-run-as-root", "-np", str(a.lammps_np)] + lammps_command(lmp, st, scene, workdir, a.steps, log)
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     text = open(log).read() if os.path.exists(log) else ""
@@ -511,7 +517,7 @@ def run_lammps(a, st, scene, workdir):
     shown = " ".join(os.path.relpath(c, ROOT) if os.path.isabs(c) and c.startswith(ROOT) else c for c in cmd)
     return dict(code="LAMMPS", version=ver.group(1) if ver else "?", procs=procs, beads=atoms, steps=steps,
                 seconds=sec, psps=atoms * steps / sec, ms_per_step=1e3 * sec / steps, command=shown,
-                params=p, log=log), None
+                params=lammps_params(scene), log=log), None
 
 
 # ------------------------------------------------------------------ main

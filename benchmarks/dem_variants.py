@@ -47,6 +47,11 @@ Variants (not physics: ceilings and costs of parts; only `base` is the code):
               curve (slabs of the slowest axis; the same bits)
   inboxaos    each inbox entry's stamp beside its force and torque (one struct), not in an
               array of its own (the same bits)
+  nodiv       the window's first bound without its division: |dvp|^2 (reach dt)^2 <
+              (dist^2 - R_sum^2)^2 in place of |dvp| < (dist^2 - R_sum^2)/(reach dt) (a pair the
+              two round apart goes on to the exact window test)
+  p2select    pass 2 adds every inbox entry of the reverse list through a select on its stamp
+              (no branch per entry; a stale one adds +0.0)
   control     the solver as it is, under another name: the method's own spread (two copies of
               the same code, their fields in different places)
   blocked     pass 1 as a parallel loop over blocks of 64 beads, each block a serial loop
@@ -196,6 +201,22 @@ EDITS = {
 """, """        self.inbox = ti.Vector.field(6, float)  # (force, torque) on the partner
         self.inbox_stamp = ti.field(ti.i32)
         ti.root.dense(ti.i, P).place(self.inbox, self.inbox_stamp)
+""")],
+    "nodiv": [("""                    bound = (dist2 - rsum * rsum) / (reach * dt + 1e-300)
+                    if dvp.dot(dvp) < bound * bound:
+""", """                    gap2 = dist2 - rsum * rsum
+                    rdt = reach * dt
+                    if dvp.dot(dvp) * (rdt * rdt) < gap2 * gap2:
+""")],
+    "p2select": [("""                if self.inbox_stamp[a] == stamp:
+                    c = self.inbox[a]
+                    fi += ti.Vector([c[0], c[1], c[2]])
+                    ti_ += ti.Vector([c[3], c[4], c[5]])
+""", """                on = self.inbox_stamp[a] == stamp
+                c = self.inbox[a]
+                for k in ti.static(range(3)):
+                    fi[k] += ti.select(on, c[k], 0.0)
+                    ti_[k] += ti.select(on, c[k + 3], 0.0)
 """)],
     "control": [("        for i in range(self.n[None]):  # pass 1\n",
                  "        for i in range(self.n[None]):  # pass 1 (control: the same code)\n")],
