@@ -1,5 +1,5 @@
 """Instructions, branch mispredictions and cache misses per DEM step, ours against LAMMPS: counts
-that do not drift with the machine.
+that barely move with the machine's load (within ~2% between runs).
 
     python benchmarks/instr_count.py [--steps 10 40] [--l2 524288] [--beads 32768]
 
