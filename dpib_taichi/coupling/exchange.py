@@ -8,8 +8,9 @@ own nodes: for a node set with nodes at X_k = (k + o) h along each axis (o = 1/2
 centres, o = 0 along the normal of a face grid), a bead at x has s = x/h - o,
 k0 = floor(s), t = s - k0, and weights (1 - t) on node k0 and t on node k0 + 1 per axis;
 W = product of the three. The node sets are
-    cells          (nx, ny, nz)       eps, p          (voidage, eps at the bead)
-    x-faces        (nx + 1, ny, nz)   u, beta_x, bv_x (and dp/dx at the faces)
+    cells          (nx, ny, nz)       eps, p          (voidage, eps and grad p at the bead)
+    x-faces        (nx + 1, ny, nz)   u, beta_x, bv_x (dp/dx is formed on these faces and
+                                                       reaches the beads through the cells)
     y-faces, z-faces likewise.
 Box boundary: a node index outside [0, m - 1] is folded onto the nearest boundary node
 (its weight is added there). For cell centres this is the mirror rule: the ghost centre at
@@ -50,7 +51,10 @@ Equations (V_c = hx hy hz cell volume, V_a = (4/3) pi R_a^3, W_f(a) weight of no
     (grad p)_f = (p_c+ - p_c-)/h on interior faces; a boundary face takes the value of the
                first interior face (linear extrapolation of p: the wall does not switch off
                the hydrostatic and Ergun gradients felt by beads in the first half cell)
-    (grad p)_a = sum_f (grad p)_f W_f(a),      F_p,a = -V_a (grad p)_a
+    (grad p)_a = sum_c W_c(a) [(grad p)_lo(c) + (grad p)_hi(c)]/2   per component, with the
+               cell weights of the voidage and lo(c), hi(c) the cell's two faces along that axis
+               (the central difference (p_c+1 - p_c-1)/2h at the centres, interpolated),
+    F_p,a      = -V_a (grad p)_a
     beta_a   = 6 pi mu_g R_a F(Re_a, eps_a),   Re_a = 2 R_a rho_g eps_a |u_a - v_a| / mu_g
     F_d,a    = beta_a (u_a - v_a),              f_ext,a = F_d,a + F_p,a
     beta_f   = sum_a beta_a W_f(a) / V_c,       bv_f = sum_a beta_a v_a,c W_f(a) / V_c
@@ -70,6 +74,25 @@ p^{n+1}); :meth:`interpolate` + :meth:`drag_frozen` (f_ext from u^{n+1}, p^{n+1}
 DEM substeps; momentum-exact against the source the gas step used).
 Boundary faces carry no drag (the fold above): the exchange is exact against the gas
 unknowns, in a closed box and through an inflow plate alike.
+
+Pressure: the gas on face f feels -eps_f (grad p)_f V_c (physics/fluid/flow.py, eps_f the mean of
+the two cells beside f), and the beads' forces add up to its complement, because they take
+(grad p) through the same cell weights that make the solid fraction:
+    sum_a F_p,a = -sum_c (sum_a V_a W_c(a)) [(grad p)_lo(c) + (grad p)_hi(c)]/2
+                = -sum_c (1 - eps_c) V_c [(grad p)_lo(c) + (grad p)_hi(c)]/2
+                = -sum_f (1 - eps_f) (grad p)_f V_c   (+ the boundary faces' halves),
+so gas and beads together feel -sum_f (grad p)_f V_c, which telescopes to the box faces: along a
+periodic axis it is zero to round-off (benchmarks/momentum_budget.py,
+tests/validation/test_periodic.py::test_pressure_forces_of_gas_and_beads_cancel_along_periodic_axes),
+and at a wall the wall takes it (the beads' halves on the boundary faces too: a wall face has no
+gas momentum equation). It holds on the interior faces while no cell is clamped (eps_c = 1 -
+solid_c; a clamped cell gives the gas more eps than the beads leave it). On an open face (p = 0
+half a cell out) the gas feels -eps (grad p) with that face's own one-sided gradient
+(physics/fluid/flow.py) while the beads' half takes the copied interior one: the open face's
+budget is not -(grad p)_f V_c (negligible while the beads stay below the freeboard). Interpolating the face gradients with
+the face weights instead (as the drag's) left gas and beads a net pressure force of the order
+of the beads' own in a loose cloud, and the total momentum drifting by ~3% of the gas's in 40
+flow steps; what drifts now comes from the gas's advective form and its viscous term alone.
 
 Determinism: the scatters (voidage, spread) use float atomic adds, so the last bits of eps,
 beta and bv depend on the thread count and scheduling (README, Model and numerics,
@@ -204,12 +227,21 @@ class Exchange:
 
     @ti.func
     def _gather_gradp(self, x, axis: ti.template()):
-        i0, i1, t = self._stencil(x, axis)
+        """(grad p)_a along axis = sum_c W_c(a) (G_lo(c) + G_hi(c))/2: the mean of each cell's two
+        face gradients along axis, weighted by the bead's cell weights (those of the voidage),
+        so that the beads' pressure forces are the complement of the gas's (module docstring)."""
+        i0, i1, t = self._stencil(x, CELLS)
         idx = [i0, i1]
         wt = [1.0 - t, t]
         acc = 0.0
         for a, b, c in ti.static(ti.ndrange(2, 2, 2)):
-            acc += wt[a][0] * wt[b][1] * wt[c][2] * self._face_gradp(idx[a][0], idx[b][1], idx[c][2], axis)
+            I = ti.Vector([idx[a][0], idx[b][1], idx[c][2]])
+            J = I  # the cell's upper face along axis (face i + 1 of the faces normal to axis)
+            J[axis] += 1
+            if ti.static(axis in self.periodic):
+                J[axis] %= ti.static(self.shape[axis])  # face n is face 0
+            g = 0.5 * (self._face_gradp(I[0], I[1], I[2], axis) + self._face_gradp(J[0], J[1], J[2], axis))
+            acc += wt[a][0] * wt[b][1] * wt[c][2] * g
         return acc
 
     # ------------------------------------------------------------ per-bead and per-grid pieces
@@ -322,7 +354,8 @@ class Exchange:
         """Gas velocity, eps and pressure gradient at each bead (CIC on each node set).
 
         u_a = sum_f (u, v, w)_f W_f(a) on the x-, y-, z-face grids; eps_a = sum_c eps_c W_c(a);
-        (grad p)_a = sum_f (grad p)_f W_f(a) with face gradients from cell pressures.
+        (grad p)_a = sum_c W_c(a) [(grad p)_lo(c) + (grad p)_hi(c)]/2 per component, the face
+        gradients from cell pressures (module docstring, Pressure).
         Reads dem.x, dem.n, grid.u, grid.v, grid.w, grid.eps, grid.p; writes u_p, eps_p, gradp_p.
         """
         for a in range(self.dem.n[None]):

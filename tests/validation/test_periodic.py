@@ -16,7 +16,10 @@ References:
 - Exchange: the CIC voidage of beads straddling the seams adds up to the bead volume
   (round-off); the same beads shifted by one cell along x give the voidage field rolled by
   one cell (round-off); the drag on the beads is minus the gas source summed over the faces
-  (round-off), with face n of a periodic axis counted once (it is face 0).
+  (round-off), with face n of a periodic axis counted once (it is face 0); the gas's pressure
+  force -sum_f eps_f (grad p)_f V_c and the beads' sum_a -V_a (grad p)_a cancel along x and y
+  (round-off: their sum telescopes to -sum_f (grad p)_f V_c = 0 over a period;
+  coupling/exchange.py, Pressure).
 - Scene checks: walls on a periodic axis, an intruder, an odd mgpcg cell count along a
   periodic axis, a periodic axis under 3 neighbour cells and the fcc start lattice are refused
   with the key named; so are beads cut by a wall (a periodic bed read into a walled box).
@@ -178,6 +181,45 @@ def test_exchange_wraps_at_the_seams():
     for be in (grid.beta_x, grid.bv_x):
         arr = be.to_numpy()
         np.testing.assert_array_equal(arr[-1], arr[0])
+
+
+
+def _gas_pressure_force(grid):
+    """-sum_f eps_f (G p)_f V_c along x and y on the faces of a periodic axis (face n is face 0,
+    counted once; eps_f the mean of the two cells beside f, as physics/fluid/flow.py has it)."""
+    eps, p = grid.eps.to_numpy(), grid.p.to_numpy()
+    out = []
+    for axis in (0, 1):
+        eps_f = 0.5 * (eps + np.roll(eps, 1, axis=axis))  # face i lies between cells i - 1 and i
+        gp = (p - np.roll(p, 1, axis=axis)) / grid.h[axis]
+        out.append(-(eps_f * gp) * grid.cell_volume)
+    return out
+
+
+def test_pressure_forces_of_gas_and_beads_cancel_along_periodic_axes():
+    """Along a periodic axis the gas's pressure force and the beads' (F_p,a = -V_a (grad p)_a)
+    add up to -sum_f (G p)_f V_c, which is zero over a period: to round-off (1e-12 of the
+    summed magnitudes) after every flow step of a cloud of beads moving through the gas."""
+    rng = np.random.default_rng(7)
+    g = (np.arange(3) - 1.0) * 0.8e-3
+    # a cloud across both seams (x = 0 and y = 0): the wrapped faces and stencils take part
+    pos = np.array([[(0.0001 + a) % 0.006, (0.0059 + b) % 0.006, 0.0030 + c] for a in g for b in g for c in g])
+    vel = rng.normal(0.0, 0.2, pos.shape)
+    m = started_model(_fluid_scene(pos.tolist(), vel.tolist()))
+    grid, flow, exch = m.gas
+    n = m.dem.n[None]
+    checked = 0
+    for s in range(4 * m.n_sub):
+        m.step()
+        if s % m.n_sub == 0:  # just after a flow step: f_press is from its p and eps
+            gas = _gas_pressure_force(grid)
+            fp = exch.f_press.to_numpy()[:n]
+            for axis in (0, 1):
+                scale = np.abs(fp[:, axis]).sum() + np.abs(gas[axis]).sum()
+                assert np.abs(fp[:, axis]).sum() > 1e-11  # the beads feel a pressure gradient (1e-9 N here)
+                assert abs(fp[:, axis].sum() + gas[axis].sum()) <= 1e-12 * scale, (s, axis)
+            checked += 1
+    assert checked == 4
 
 
 BASE = {

@@ -1,0 +1,134 @@
+"""Total momentum of gas plus beads in a box that exerts no force along x and y: how far it drifts.
+
+    python benchmarks/momentum_budget.py [--beads 64] [--flow-steps 40] [--threads 1] [--gas-speed 0]
+                                         [--cells 4 4 8] [--flow-dt-max S]
+
+The box (6.4 x 6.4 x 12.8 mm, 4 x 4 x 8 cells by default) is periodic in x and y, with walls only at z- and
+z+ and free-slip gas there; no gravity. Nothing outside acts along x or y: the walls push along
+z only (the beads stay clear of them), so the x and y components of
+
+    P = sum_beads m_a v_a + sum_x-faces rho eps_f u_f V_c   (and likewise v on the y-faces)
+
+are constants of the continuous model (eps_f: the mean of the two cells beside the face, as
+physics/fluid/flow.py defines it; a periodic axis's face n is face 0, counted once). The beads
+start as a loose cloud in the middle with random velocities (0.2 m/s), the gas at rest or, with
+--gas-speed U, at u = U along x. P is taken at the end of each flow step's DEM substeps (the
+beads' part with the half kick velocity Verlet owes them: bead_momentum), and its change is
+printed against two scales: sum_a m_a |v_a| at the start and the gas's own momentum |P_gas|.
+
+What this measures is the scheme, not round-off. The drag exchanged is exact
+(test_coupled_momentum), and so are the pressure forces along a periodic axis: the beads'
+-V_a (grad p)_a and the gas's -eps_f (G p)_f V_c add up to -sum_f (G p)_f V_c = 0 over a period
+(coupling/exchange.py, "Pressure"; the last two columns print both). What is left is the gas's
+own: its momentum is integrated in the advective form (eps_f rho du/dt + eps_f rho (u . grad) u
+= ...), which equals the conservative form only through the continuity equation, and its
+viscous term is mu eps_f lap(u); neither sums to zero over the grid where eps varies.
+"""
+import argparse
+import os
+import sys
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), "tests"))
+
+
+def gas_momentum(grid, rho):
+    """sum over the faces of rho eps_f u_f V_c for the x and y components (N s)."""
+    eps = grid.eps.to_numpy()
+    out = []
+    for axis, comp in ((0, grid.u), (1, grid.v)):
+        q = comp.to_numpy()
+        n = grid.shape[axis]
+        q = np.take(q, range(n), axis=axis)  # face n is face 0 on a periodic axis
+        eps_f = 0.5 * (eps + np.roll(eps, 1, axis=axis))  # face i between cells i - 1 and i (wrapped)
+        out.append(rho * (eps_f * q).sum() * grid.cell_volume)
+    return np.array(out)
+
+
+def pressure_forces(grid, exch, n):
+    """Along x and y: the gas's pressure force -sum_f eps_f (G p)_f V_c and the beads'
+    sum_a -V_a (grad p)_a (N); in a box periodic along the axis their sum is zero in the
+    continuous model (the pressure's gradient integrates to zero over a period)."""
+    eps, p = grid.eps.to_numpy(), grid.p.to_numpy()
+    gas = []
+    for axis in (0, 1):
+        eps_f = 0.5 * (eps + np.roll(eps, 1, axis=axis))
+        gp = (p - np.roll(p, 1, axis=axis)) / grid.h[axis]
+        gas.append(-(eps_f * gp).sum() * grid.cell_volume)
+    return np.array(gas), exch.f_press.to_numpy()[:n, :2].sum(axis=0)
+
+
+def bead_momentum(dem, dt):
+    """sum_a m_a v_a + (dt/2) sum_a f_ext,a along x and y (N s): the beads' momentum with the half
+    kick of the gas force that velocity Verlet still owes them (at a step's end the gas force
+    of the current flow step has been given for the step's second half only). With it the
+    exchange balances at every step end: over a flow step the beads take
+    (dt/2) F_old + (n_sub - 1/2) dt F_new of the gas forces, the gas gives n_sub dt F_new."""
+    n = dem.n[None]
+    p = (dem.mass.to_numpy()[:n, None] * dem.v.to_numpy()[:n]).sum(axis=0)
+    return (p + 0.5 * dt * dem.f_ext.to_numpy()[:n].sum(axis=0))[:2]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--beads", type=int, default=64, help="beads in the cloud (a cube number: 8, 27, 64, ...)")
+    ap.add_argument("--flow-steps", type=int, default=40)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--gas-speed", type=float, default=0.0, help="initial gas velocity along x, m/s")
+    ap.add_argument("--cells", type=int, nargs=3, default=[4, 4, 8], help="grid cells (nx, ny, nz)")
+    ap.add_argument("--flow-dt-max", type=float, default=None, help="time.flow_dt_max, s (default: the scene's)")
+    a = ap.parse_args(argv)
+    from dpib_taichi import backend
+    backend.init("cpu", "f64", a.threads)
+    from dem_helpers import scene_from, started_model
+
+    k = round(a.beads ** (1.0 / 3.0))
+    if k ** 3 != a.beads:
+        raise SystemExit(f"--beads {a.beads}: need a cube number (8, 27, 64, 125, ...)")
+    rng = np.random.default_rng(1)
+    g = (np.arange(k) - (k - 1) / 2) * 0.7e-3
+    pos = np.array([[0.0032 + x, 0.0032 + y, 0.0064 + z] for x in g for y in g for z in g])
+    vel = rng.normal(0.0, 0.2, size=pos.shape)
+    rho = 1.2
+    sc = scene_from(dict(size=[0.0064, 0.0064, 0.0128], walls=["z-", "z+"], periodic=["x", "y"],
+                         gravity=[0.0, 0.0, 0.0]),
+                    dict(diameter=5e-4, density=2500.0, positions=pos.tolist(), velocities=vel.tolist()),
+                    dict(k_n=100.0, e_n=0.9, e_t=0.33, friction=0.1),
+                    dict(end=1.0, **({'flow_dt_max': a.flow_dt_max} if a.flow_dt_max else {})),
+                    fluid=dict(density=rho, viscosity=1.8e-5, cells=list(a.cells), tolerance=1e-10,
+                               side_walls="free-slip"))
+    m = started_model(sc)
+    grid, flow, exch = m.gas
+    if a.gas_speed:
+        grid.u.fill(a.gas_speed)
+    n = m.dem.n[None]
+    scale_beads = float((m.dem.mass.to_numpy()[:n] * np.linalg.norm(m.dem.v.to_numpy()[:n], axis=1)).sum())
+    print(f"{n} beads, flow step {m.n_sub} DEM steps of {m.dt:.3e} s; sum m|v| = {scale_beads:.3e} N s")
+    rows, p0 = [], None
+    for s in range(a.flow_steps):
+        for sub in range(m.n_sub):
+            m.step()
+            if sub == m.n_sub - 1:  # the end of the flow step's substeps
+                pg, pb = gas_momentum(grid, rho), bead_momentum(m.dem, m.dt)
+                tot = pg + pb
+                if p0 is None:
+                    p0 = tot
+                fg, fb = pressure_forces(grid, exch, n)
+                rows.append((s, tot - p0, pg, pb, fg, fb))
+    zmin = m.dem.x.to_numpy()[:n, 2].min() - m.dem.radius.to_numpy()[:n].max()
+    zmax = m.dem.x.to_numpy()[:n, 2].max() + m.dem.radius.to_numpy()[:n].max()
+    print(f"beads span z in [{zmin * 1e3:.2f}, {zmax * 1e3:.2f}] mm of [0, 12.8] (clear of the walls: "
+          f"{'yes' if zmin > 0 and zmax < 0.0128 else 'NO'})")
+    print("| flow step | drift P_x, N s | drift P_y, N s | |drift| / sum m|v| | |drift| / |P_gas| | "
+          "pressure forces, gas + beads, x (N) | the beads' alone, x (N) |")
+    print("|---|---|---|---|---|---|---|")
+    for s, d, pg, pb, fg, fb in rows:
+        if s in (1, 2, 5, 10, 20) or s == rows[-1][0]:
+            print(f"| {s} | {d[0]:.3e} | {d[1]:.3e} | {np.linalg.norm(d) / scale_beads:.2e} | "
+                  f"{np.linalg.norm(d) / max(np.linalg.norm(pg), 1e-300):.2e} | {fg[0] + fb[0]:.3e} | {fb[0]:.3e} |")
+
+
+if __name__ == "__main__":
+    main()
