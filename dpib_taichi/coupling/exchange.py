@@ -89,10 +89,11 @@ gas momentum equation). It holds on the interior faces while no cell is clamped 
 solid_c; a clamped cell gives the gas more eps than the beads leave it). On an open face (p = 0
 half a cell out) the gas feels -eps (grad p) with that face's own one-sided gradient
 (physics/fluid/flow.py) while the beads' half takes the copied interior one: the open face's
-budget is not -(grad p)_f V_c (negligible while the beads stay below the freeboard). Interpolating the face gradients with
-the face weights instead (as the drag's) left gas and beads a net pressure force of the order
-of the beads' own in a loose cloud, and the total momentum drifting by ~3% of the gas's in 40
-flow steps; what drifts now comes from the gas's advective form and its viscous term alone.
+budget is not -(grad p)_f V_c (negligible while the beads stay below the freeboard).
+Interpolating the face gradients with the face weights instead (as the drag's) left gas and
+beads a net pressure force of the order of the beads' own in a loose cloud, and the total
+momentum drifting by ~3% of the gas's in 40 flow steps; what drifts now comes from the gas's
+advective form and its viscous term alone.
 
 Determinism: the scatters (voidage, spread) use float atomic adds, so the last bits of eps,
 beta and bv depend on the thread count and scheduling (README, Model and numerics,

@@ -183,7 +183,6 @@ def test_exchange_wraps_at_the_seams():
         np.testing.assert_array_equal(arr[-1], arr[0])
 
 
-
 def _gas_pressure_force(grid):
     """-sum_f eps_f (G p)_f V_c along x and y on the faces of a periodic axis (face n is face 0,
     counted once; eps_f the mean of the two cells beside f, as physics/fluid/flow.py has it)."""
