@@ -7,7 +7,8 @@ its own bead set. The grid has unequal spacings and cell counts on purpose:
 Checks: solid volume conservation (beads touching the walls and corners), a uniform bed
 gives uniform eps (a lattice exactly, a random bed within its CIC shot noise), linear
 fields are interpolated exactly, interpolation and spreading are adjoint, the drag
-momentum given to the beads is taken from the gas, the in-kernel law equals the Python
+momentum given to the beads is taken from the gas, the beads' pressure forces complement the
+gas's on the interior faces (the rest going to the walls), the in-kernel law equals the Python
 law, and clamped cells are counted.
 """
 import math
@@ -132,6 +133,39 @@ def _face_coords(axis):
 
 def _cell_coords():
     return np.meshgrid(*[(np.arange(CELLS[k]) + 0.5) * H[k] for k in range(3)], indexing="ij")
+
+
+def test_pressure_forces_complement_the_gas_in_a_walled_box(ex):
+    """The beads' pressure forces are the gas's complement on the interior faces, and what is
+    left goes to the walls (coupling/exchange.py, Pressure): with any p and beads anywhere
+    (walls and corners included, no cell clamped), per axis,
+        sum_a -V_a (grad p)_a - sum_f interior eps_f (G p)_f V_c
+          = -V_c [sum_f interior (G p)_f + sum_c next to a wall solid_c (G p)_wall face / 2],
+    the wall face's gradient being the first interior face's; to 1e-12 of the summed
+    magnitudes (round-off)."""
+    rng = np.random.default_rng(11)
+    x = np.concatenate([random_inside(rng, 500, R), random_inside(rng, 40, 0.0)])
+    load(ex, x)
+    g = ex.grid
+    g.p.from_numpy(rng.normal(0.0, 50.0, CELLS))
+    ex.voidage()
+    assert ex.clamped() == 0
+    ex.interpolate()
+    n = len(x)
+    eps, p, solid = g.eps.to_numpy(), g.p.to_numpy(), ex.solid.to_numpy()
+    vc = cell_volume()
+    for axis in range(3):
+        m = CELLS[axis]
+        G = np.diff(p, axis=axis) / H[axis]  # interior faces 1 .. m - 1
+        first = np.take(solid, [0], axis=axis) * np.take(G, [0], axis=axis)
+        last = np.take(solid, [m - 1], axis=axis) * np.take(G, [m - 2], axis=axis)
+        eps_f = 0.5 * (np.take(eps, range(m - 1), axis=axis) + np.take(eps, range(1, m), axis=axis))
+        beads = -VA * ex.gradp_p.to_numpy()[:n, axis]
+        gas = -eps_f * G * vc
+        total = beads.sum() + gas.sum()
+        expected = -vc * (G.sum() + 0.5 * (first.sum() + last.sum()))
+        scale = np.abs(beads).sum() + np.abs(gas).sum() + vc * np.abs(G).sum()
+        assert abs(total - expected) <= 1e-12 * scale, (axis, total, expected)
 
 
 def test_linear_fields_interpolated_exactly(ex):
