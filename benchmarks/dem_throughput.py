@@ -254,13 +254,24 @@ def scene_dict(box):
             "time": {"end": 1.0, "dem_dt": DT}}
 
 
+def bed_path(beads, footprint=None):
+    """The cached bed of `beads` beads (footprint: box side, m; default_footprint when None)."""
+    footprint = default_footprint(beads) if footprint is None else footprint
+    return os.path.join(HERE, ".cache", f"bed_{beads}_{footprint * 1e3:g}mm_v{CACHE_VERSION}.npz")
+
+
+def bench_scene(box):
+    """The benchmark's validated scene for a box (no beads placed: they come from the bed)."""
+    from dpib_taichi.scene import toml_text
+    from dpib_taichi.scene.load import load_scene
+    return load_scene(text=toml_text.dumps(scene_dict([float(v) for v in box])), place=False)
+
+
 def build_model(n, box):
     """Model around a DEM of capacity n (the scene's count is a placeholder: beads come from load())."""
     from dpib_taichi.model import Model
     from dpib_taichi.physics.dem.solver import DEM
-    from dpib_taichi.scene import toml_text
-    from dpib_taichi.scene.load import load_scene
-    scene = load_scene(text=toml_text.dumps(scene_dict([float(v) for v in box])), place=False)
+    scene = bench_scene(box)
     dem = DEM(n, int(np.prod(scene.derived["cells"])), scene.data["contact"]["slots"])
     return Model(scene, dem), scene
 
@@ -274,6 +285,17 @@ def load_state(m, st):
     m.dem.load(st["position"], st["velocity"], st["angular_velocity"], 0.5 * st["diameter"], density=RHO)
     m.dem.prime(m.dt)
     m.step_index = 0
+
+
+def start_up(m, st):
+    """load, prime, one step, and a reorder with the step after it: every kernel of a timed run
+    compiled before it (the first timed run had compiled reorder's inside)."""
+    load_state(m, st)
+    m.step()
+    if hasattr(m.dem, "reorder"):
+        m.dem.reorder()
+        m.step()
+    m.dem.n[None]
 
 
 def check_flags(m, where):
@@ -367,18 +389,8 @@ def run_ours(a, st, between=None):
     box = tuple(float(v) for v in st["box"])
     m, scene = build_model(n, box)
     d = m.dem
-    def start_up():
-        """load, prime, one step, and a reorder with the step after it: every kernel of the
-        timed run compiled before it (the first timed run had compiled reorder's inside)."""
-        load_state(m, st)
-        m.step()
-        if hasattr(d, "reorder"):
-            d.reorder()
-            m.step()
-        d.n[None]
-
     t0 = time.perf_counter()
-    start_up()
+    start_up(m, st)
     first = time.perf_counter() - t0
     walls, timed_builds = [], 0
     for r in range(a.repeat):
@@ -443,7 +455,7 @@ def run_ours(a, st, between=None):
     split = {k: 1e3 * v / ks for k, v in split.items()}
     # the same start-up work, warm: compile = first - warm
     t0 = time.perf_counter()
-    start_up()
+    start_up(m, st)
     warm_first = time.perf_counter() - t0
     out = dict(code="dpib_taichi", arch=arch_used, threads=a.threads, beads=n, steps=a.steps, seconds=wall,
                seconds_each=walls,
@@ -560,7 +572,7 @@ def main(argv=None):
     cache_dir = os.path.join(HERE, ".cache")
     os.makedirs(cache_dir, exist_ok=True)
     if a.bed is None:
-        a.bed = os.path.join(cache_dir, f"bed_{a.beads}_{a.footprint * 1e3:g}mm_v{CACHE_VERSION}.npz")
+        a.bed = bed_path(a.beads, a.footprint)
     if a.prepare_only:
         return prepare(a)
 

@@ -273,19 +273,19 @@ def main(argv=None):
     ap.add_argument("--blocks", type=int, default=12)
     ap.add_argument("--precision", default="f64", choices=("f64", "f32"))
     a = ap.parse_args(argv)
-    bed = os.path.join(HERE, ".cache", "bed_32768_20mm_v1.npz")
+    sys.path.insert(0, HERE)
+    import dem_throughput as B
+    bed = B.bed_path(32768)
     if not os.path.exists(bed):
         raise SystemExit(f"no benchmark bed at {bed}: run python benchmarks/dem_throughput.py once (it builds the bed)")
     for name in a.variants:
         make_variant(name)
     sys.path.insert(0, OUT)
-    sys.path.insert(0, HERE)
     import taichi as ti
     backend = importlib.import_module(f"{package(a.variants[0])}.backend")
     backend.init("cpu", a.precision, a.threads)
     for name in a.variants[1:]:  # one Taichi runtime for all copies
         importlib.import_module(f"{package(name)}.backend")._state.update(backend._state)
-    import dem_throughput as B
     st = dict(np.load(bed))
     n = st["diameter"].shape[0]
     box = [float(v) for v in st["box"]]

@@ -8,9 +8,12 @@ machine; this counts instead. Each code runs on one core (ours with one thread, 
 on dem_throughput.py's bed (its cache must exist: run dem_throughput.py once) for two step counts
 under valgrind's cachegrind (``--branch-sim=yes --cache-sim=yes --LL=<l2>,8,64``); the
 difference of the two runs' totals over the difference of their steps is one step's cost
-(start-up, compilation and input cancel). Ours steps as dpib run does (Model.advance, after the
-start-up of dem_throughput: load, prime, a step, a reorder, a step); LAMMPS runs
-benchmarks/lammps/in.bed. Both runs of a pair run at once, one per core.
+(start-up, compilation and input cancel, up to a run-to-run spread of the order of 1e8
+instructions in ours, from Python and the Taichi runtime: a 2- and a 6-step run gave 130 M and
+40 M per step in two tries, the default 10 and 40 steps 37.2-38.2 M in five; ours also prints a
+note when its two runs rebuilt the lists a different number of times). Ours steps as dpib run
+does (Model.advance, after dem_throughput's start-up: load, prime, a step, a reorder, a step);
+LAMMPS runs benchmarks/lammps/in.bed. Both runs of a pair run at once, one per core.
 
 What the counts are: cachegrind simulates a first-level data cache like the host's and, here, a
 last level of the size of one core's L2 (--l2 bytes, 8-way, 64-byte lines), so "L2 misses" are the
@@ -47,13 +50,10 @@ def child(bed, steps):
     backend.init("cpu", "f64", 1)
     st = dict(np.load(bed))
     m, _ = dtp.build_model(st["diameter"].shape[0], tuple(float(v) for v in st["box"]))
-    dtp.load_state(m, st)
-    m.step()
-    m.dem.reorder()
-    m.step()
+    dtp.start_up(m, st)
     m.advance(steps)
     dtp.check_flags(m, "instr_count")
-    m.dem.n[None]
+    print(f"list builds {m.dem.builds}", flush=True)
 
 
 def totals(text):
@@ -80,6 +80,10 @@ def per_step(label, cmds, steps, env=None):
         if p.returncode != 0:
             raise SystemExit(f"{label}: rc {p.returncode}:\n{o[-3000:]}")
     t0, t1 = totals(outs[0]), totals(outs[1])
+    builds = [re.search(r"list builds (\d+)", o) for o in outs]
+    if all(builds) and builds[0].group(1) != builds[1].group(1):
+        print(f"note: {label}: the two runs rebuilt the lists {builds[0].group(1)} and {builds[1].group(1)} "
+              f"times: the difference carries whole builds (choose other --steps)", flush=True)
     return {k: (t1[k] - t0[k]) / (steps[1] - steps[0]) for k in t0}
 
 
@@ -93,7 +97,7 @@ def main(argv=None):
     ap.add_argument("--bed", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.bed is None:
-        a.bed = os.path.join(HERE, ".cache", f"bed_{a.beads}_{dtp.default_footprint(a.beads) * 1e3:g}mm_v{dtp.CACHE_VERSION}.npz")
+        a.bed = dtp.bed_path(a.beads)
     if a.child is not None:
         return child(a.bed, a.child)
     if shutil.which("valgrind") is None:
@@ -103,17 +107,15 @@ def main(argv=None):
     lo, hi = a.steps
     if not 0 <= lo < hi:
         raise SystemExit(f"--steps {lo} {hi}: need 0 <= first < second")
-    n = int(np.load(a.bed)["diameter"].shape[0])
+    st = dict(np.load(a.bed))
+    n = int(st["diameter"].shape[0])
     print(f"bed {a.bed}: {n} beads; steps {lo} and {hi}; simulated L2 {a.l2} B", flush=True)
     me = os.path.abspath(__file__)
     rows = {"dpib_taichi (1 thread)": per_step(
         "ours", [grind([sys.executable, me, "--bed", a.bed, "--child", str(k)], a.l2) for k in (lo, hi)], (lo, hi))}
     lmp = shutil.which("lmp")
     if lmp and not a.no_lammps:
-        from dpib_taichi.scene import toml_text
-        from dpib_taichi.scene.load import load_scene
-        scene = load_scene(text=toml_text.dumps(dtp.scene_dict([float(v) for v in np.load(a.bed)["box"]])), place=False)
-        st = dict(np.load(a.bed))
+        scene = dtp.bench_scene(st["box"])
         work = tempfile.mkdtemp(prefix="instr_count_")
         try:
             cmds = [grind(dtp.lammps_command(lmp, st, scene, work, k, os.path.join(work, f"log_{k}")), a.l2) for k in (lo, hi)]

@@ -34,6 +34,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), "tests"))
 
 
+def face_eps(eps, axis):
+    """eps_f on the faces normal to a periodic axis, face i between cells i - 1 and i (wrapped)."""
+    return 0.5 * (eps + np.roll(eps, 1, axis=axis))
+
+
 def gas_momentum(grid, rho):
     """sum over the faces of rho eps_f u_f V_c for the x and y components (N s)."""
     eps = grid.eps.to_numpy()
@@ -42,8 +47,7 @@ def gas_momentum(grid, rho):
         q = comp.to_numpy()
         n = grid.shape[axis]
         q = np.take(q, range(n), axis=axis)  # face n is face 0 on a periodic axis
-        eps_f = 0.5 * (eps + np.roll(eps, 1, axis=axis))  # face i between cells i - 1 and i (wrapped)
-        out.append(rho * (eps_f * q).sum() * grid.cell_volume)
+        out.append(rho * (face_eps(eps, axis) * q).sum() * grid.cell_volume)
     return np.array(out)
 
 
@@ -54,9 +58,8 @@ def pressure_forces(grid, exch, n):
     eps, p = grid.eps.to_numpy(), grid.p.to_numpy()
     gas = []
     for axis in (0, 1):
-        eps_f = 0.5 * (eps + np.roll(eps, 1, axis=axis))
         gp = (p - np.roll(p, 1, axis=axis)) / grid.h[axis]
-        gas.append(-(eps_f * gp).sum() * grid.cell_volume)
+        gas.append(-(face_eps(eps, axis) * gp).sum() * grid.cell_volume)
     return np.array(gas), exch.f_press.to_numpy()[:n, :2].sum(axis=0)
 
 

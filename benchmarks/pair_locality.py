@@ -36,17 +36,15 @@ def main(argv=None):
     ap.add_argument("--margin", type=float, default=0.05e-3)
     a = ap.parse_args(argv)
     from dpib_taichi.physics.dem.solver import cell_order
-    bed = os.path.join(HERE, ".cache", "bed_32768_20mm_v1.npz")
+    sys.path.insert(0, HERE)
+    import dem_throughput as B
+    bed = B.bed_path(32768)
     if not os.path.exists(bed):
         raise SystemExit(f"no benchmark bed at {bed}: run python benchmarks/dem_throughput.py once (it builds the bed)")
     st = dict(np.load(bed))
     x, r = st["position"], 0.5 * st["diameter"]
     box = np.asarray(st["box"], dtype=float)
-    sys.path.insert(0, HERE)
-    import dem_throughput as B
-    from dpib_taichi.scene import toml_text
-    from dpib_taichi.scene.load import load_scene
-    scene = load_scene(text=toml_text.dumps(B.scene_dict([float(v) for v in box])), place=False)
+    scene = B.bench_scene(box)
     grid = tuple(int(g) for g in scene.derived["cells"])  # the DEM's binning grid (configure)
     h = box / np.asarray(grid)
     P = np.stack(B.pairs_within(x, r, box, a.margin), axis=1)
