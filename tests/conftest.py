@@ -20,12 +20,3 @@ from dpib_taichi import backend  # noqa: E402
 def taichi_cpu_f64():
     backend.init(os.environ.get("DPIB_TEST_ARCH", "cpu"), "f64")
     yield
-
-
-def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: long validation runs, not in CI")
-
-
-import sys as _sys  # noqa: E402
-
-_sys.path.insert(0, os.path.dirname(__file__))  # tests/dem_helpers.py and friends

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from dpib_taichi.cli import main as dpib_main
+from tests.support import child_env, dpib
 
 SCENE = """
 name = "tiny"
@@ -63,15 +64,6 @@ print(json.dumps({"rc": rc, "render": sorted(m for m in sys.modules if m.startsw
 """
 
 
-def _env():
-    return dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
-
-
-def dpib(*args):
-    p = subprocess.run([sys.executable, "-m", "dpib_taichi", *args], capture_output=True, text=True, env=_env())
-    if p.returncode != 0:
-        raise AssertionError(f"dpib {' '.join(args)} -> {p.returncode}\n{p.stdout}\n{p.stderr}")
-    return p
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +87,7 @@ def plain(tmp_path_factory):
     script.write_text(LIST_MODULES)
     out = d / "run"
     p = subprocess.run([sys.executable, str(script), "run", str(scene), "--out", str(out), "--quiet"],
-                       capture_output=True, text=True, env=_env(), cwd=os.getcwd())
+                       capture_output=True, text=True, env=child_env(), cwd=os.getcwd())
     assert p.returncode == 0, p.stderr
     info = json.loads(p.stdout.strip().splitlines()[-1])
     return out / "run.h5", info

@@ -9,28 +9,17 @@ checkpoint holds the intruder, its contact history and the IB's last velocity).
 The tiny override: the same preparation scene (scenes/crater_bed.toml) in a 24 x 24 x 30 mm box,
 6 mm deep, prepared for 30 ms; the same impact scene with a 9 mm intruder (D/h = 3) for 10 ms.
 """
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
 from dpib_taichi.scene import toml_text
+from tests.support import ROOT, child_env, dpib
 
-ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--set", "domain.size=[0.024,0.024,0.03]", "--set", "fluid.cells=[8,8,10]",
         "--set", "intruder.diameter=0.009", "--set", "time.end=0.01", "--threads", "1"]
 
-
-def dpib(*args, env, check=True):
-    p = subprocess.run([sys.executable, "-m", "dpib_taichi", *args], capture_output=True, text=True,
-                       env=env, cwd=ROOT)
-    if check and p.returncode != 0:
-        raise AssertionError(f"dpib {' '.join(args)} -> {p.returncode}\n{p.stdout}\n{p.stderr}")
-    return p
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +32,7 @@ def setup(tmp_path_factory):
     bed["fluid"]["cells"] = [8, 8, 10]
     bed["time"]["end"] = 0.03
     (tmp / "tiny_bed.toml").write_text(toml_text.dumps(bed))
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON", DPIB_BED_CACHE=str(tmp / "beds"), MPLBACKEND="Agg")
+    env = child_env(DPIB_BED_CACHE=str(tmp / "beds"))
     args = ["--set", f"particles.prepare={tmp / 'tiny_bed.toml'}", *TINY]
     out = tmp / "full"
     first = dpib("run", "scenes/crater.toml", "--out", str(out), *args, env=env)

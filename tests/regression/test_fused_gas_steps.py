@@ -8,9 +8,9 @@ boundary). On one thread, in a process of its own: with two threads the gas's fl
 sums (voidage, drag spreading, the pressure solve's dot products) may add in another order
 from run to run.
 """
-import os
 import subprocess
 import sys
+from tests.support import child_env
 
 SCRIPT = r'''
 import sys
@@ -76,7 +76,7 @@ dem_steps_per_collision = 10
 def test_advance_with_gas_gives_the_bits_of_single_steps(tmp_path):
     scene = tmp_path / "fused_gas.toml"
     scene.write_text(SCENE)
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
+    env = child_env()
     p = subprocess.run([sys.executable, "-c", SCRIPT, str(scene)], capture_output=True, text=True, env=env)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "ok" in p.stdout

@@ -15,6 +15,7 @@ import time
 import h5py
 import numpy as np
 import pytest
+from tests.support import child_env, dpib
 
 SCENE = """
 name = "resume"
@@ -41,14 +42,6 @@ snapshot_interval = 0.005
 checkpoint_interval = {ckpt}
 """
 
-
-def dpib(*args, check=True, **kw):
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
-    p = subprocess.run([sys.executable, "-m", "dpib_taichi", *args], capture_output=True, text=True,
-                       env=env, **kw)
-    if check and p.returncode != 0:
-        raise AssertionError(f"dpib {' '.join(args)} -> {p.returncode}\n{p.stdout}\n{p.stderr}")
-    return p
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +105,7 @@ def test_sigkill_leaves_readable_file_and_resume_completes(scene_file, reference
     The resumed result equals the uninterrupted reference bit for bit (one thread).
     """
     rng = random.Random(11)
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
+    env = child_env()
     mid_run = 0
     for attempt in range(3):
         out = tmp_path / f"kill{attempt}"
@@ -148,7 +141,7 @@ def test_sigkill_leaves_readable_file_and_resume_completes(scene_file, reference
 def test_sigint_stops_with_checkpoint(scene_file, tmp_path):
     """Ctrl-C: exit code 130, status "interrupted", a checkpoint at the stop (resuming from a
     checkpoint is tested above)."""
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
+    env = child_env()
     proc = subprocess.Popen([sys.executable, "-m", "dpib_taichi", "run", str(scene_file), "--out", str(tmp_path),
                              "--threads", "1", "--quiet", "--set", "time.end=1.0"],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

@@ -40,8 +40,9 @@ from dpib_taichi import backend, cli
 from dpib_taichi import simulation as simulation_mod
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import derived_attrs, load_scene
+from tests.support import ROOT as SUPPORT_ROOT, child_env
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = str(SUPPORT_ROOT)
 # the in-process runs ask for the arch the session's Taichi already runs on (conftest), so
 # backend.init keeps it (another arch would ti.reset() it under the other tests of this worker)
 ARCH = os.environ.get("DPIB_TEST_ARCH", "cpu")
@@ -345,8 +346,7 @@ def test_progress_line_on_a_real_terminal(scene_file, tmp_path):
     dt = load_scene(text=SCENE, name="contract").derived["dt"]
     end_steps = math.ceil(1.0 / dt - 1e-9)
     master, slave = pty.openpty()
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON",
-               PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = child_env()
     proc = subprocess.Popen([sys.executable, "-m", "dpib_taichi", "run", str(scene_file), "--out",
                              str(tmp_path / "tty"), "--set", "time.end=1.0"],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave, env=env)

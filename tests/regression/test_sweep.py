@@ -27,21 +27,13 @@ import pytest
 
 from dpib_taichi import sweep as sw
 from dpib_taichi.cli import main
+from tests.support import ROOT, dpib
 
-ROOT = Path(__file__).resolve().parents[2]
 SCENE = str(ROOT / "scenes" / "two_beads.toml")
 PARAM = "contact.e_n=[0.5,0.9]"
 END = "time.end=0.002"
 FOLDERS = ["e_n=0.5", "e_n=0.9"]
 
-
-def dpib(*args, check=True):
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON")
-    p = subprocess.run([sys.executable, "-m", "dpib_taichi", *args], capture_output=True, text=True,
-                       env=env, cwd=str(ROOT))
-    if check and p.returncode != 0:
-        raise AssertionError(f"dpib {' '.join(args)} -> {p.returncode}\n{p.stdout}\n{p.stderr}")
-    return p
 
 
 def read_summary(path):

@@ -5,7 +5,7 @@ out-of-grid weights folded onto the boundary nodes, or wrapped on periodic axes)
 import numpy as np
 import pytest
 
-from dem_helpers import GLASS, TABLE1, started_model
+from tests.support import GLASS, TABLE1, started_model
 from dpib_taichi.render.live import colour_values, voidage_at
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import load_scene

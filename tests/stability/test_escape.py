@@ -15,7 +15,7 @@ import re
 import numpy as np
 import pytest
 
-from dem_helpers import GLASS, TABLE1, started_model
+from tests.support import GLASS, TABLE1, started_model
 from dpib_taichi.errors import RunFailure
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import load_scene

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from dem_helpers import GLASS, started_model
+from tests.support import GLASS, started_model
 from dpib_taichi.errors import RunFailure, SceneError
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import load_scene

@@ -17,9 +17,9 @@ import sys
 import pytest
 
 from dpib_taichi import backend, cli
-from dem_helpers import PAIR, edited_text
+from tests.support import ROOT as SUPPORT_ROOT, PAIR, child_env, edited_text
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = str(SUPPORT_ROOT)
 
 BASE = PAIR  # each case breaks it once
 
@@ -234,7 +234,7 @@ def test_subprocess_exit_code_and_no_traceback(tmp_path):
     path = tmp_path / "scene.toml"
     path.write_text(edited(("contact.e_n", 1.2)))
     out = tmp_path / "out"
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON", PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = child_env()
     proc = subprocess.run([sys.executable, "-m", "dpib_taichi", "run", str(path), "--out", str(out)],
                           capture_output=True, text=True, cwd=tmp_path, env=env, timeout=60)
     assert proc.returncode == 2, proc.stderr

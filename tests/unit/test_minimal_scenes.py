@@ -164,7 +164,7 @@ def test_a_scene_where_nothing_can_touch_needs_no_contact(tmp_path, capsys):
 def test_a_scene_where_nothing_can_touch_steps():
     """The one bead without [contact], in zero gravity, flies straight on: x = x0 + v t after
     20 steps of time.dem_dt (free flight, the reference), and nothing else moves it."""
-    from dem_helpers import started_model
+    from tests.support import started_model
     m = started_model(load_scene(text=toml_text.dumps(ONE_BEAD), name="one"))
     for _ in range(20):
         m.step()
@@ -207,7 +207,7 @@ def test_nothing_to_touch_and_no_dem_dt(tmp_path, capsys):
 ])
 def test_contacts_that_can_happen_need_contact(tmp_path, capsys, edit, pairs):
     """Leaving out [contact] where something can touch: exit 2, naming the pairs."""
-    from dem_helpers import PAIR
+    from tests.support import PAIR
     data = copy.deepcopy(PAIR)
     del data["contact"]
     for dotted, value in edit.items():
@@ -332,7 +332,7 @@ def test_a_bed_file_scene_inherits_density_and_box(tmp_path, capsys):
 def test_extends_merges_tables_key_by_key(tmp_path):
     """The extending file's keys over the other scene's: tables merged key by key, values and
     lists replaced, `without` leaves keys out; name is the file's own (or its stem)."""
-    from dem_helpers import PAIR
+    from tests.support import PAIR
     base = copy.deepcopy(PAIR)
     base["contact"]["wall"] = {"friction": 0.3}
     base["output"] = {"series_interval": 1e-4}
@@ -396,7 +396,7 @@ def test_bad_extends(tmp_path, capsys, files, fragments):
 
 def test_extends_is_not_a_set_key(tmp_path, capsys):
     """--set extends=...: exit 2 (a scene file's key, resolved when the file is read)."""
-    from dem_helpers import PAIR
+    from tests.support import PAIR
     rc, out, err = check_output(capsys, write(tmp_path / "s.toml", PAIR), "--set", "extends=other.toml")
     assert rc == 2 and "extends = 'other.toml': a scene file's key" in err
 
@@ -420,7 +420,7 @@ def test_nogas_scenes_are_their_parent_without_fluid(variant, parent):
 @pytest.mark.parametrize("speed", [0.0, 0.18, 1.0, 4.04])
 def test_a_number_for_intruder_velocity_is_straight_down(speed):
     """velocity = v: [0, 0, -v], bit for bit the vector written out (z up; 0 gives +0.0)."""
-    from dem_helpers import PAIR
+    from tests.support import PAIR
     data = copy.deepcopy(PAIR)
     data["intruder"] = {"diameter": 1e-3, "density": 2500.0, "position": [0.002, 0.002, 0.003], "velocity": speed}
     num = load_scene(text=toml_text.dumps(data), name="n")

@@ -10,7 +10,7 @@ the same bits.
 import numpy as np
 import pytest
 
-from dem_helpers import GLASS, TABLE1, started_model
+from tests.support import GLASS, TABLE1, started_model
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import load_scene
 

@@ -20,7 +20,7 @@ reverse lists and the stamped pair store. References:
 import numpy as np
 import pytest
 
-from dem_helpers import GLASS, TABLE1, scene_from, started_model
+from tests.support import GLASS, TABLE1, scene_from, started_model
 from dpib_taichi.errors import RunFailure
 from dpib_taichi.physics.dem.cells import cell_indices, cell_order
 from dpib_taichi.physics.dem.guards import BIG, F_NEIGHBOURS, F_OVERFLOW

@@ -20,7 +20,7 @@ from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import (MIN_STEPS_PER_COLLISION, derived_attrs, describe, load_scene,
                                     parse_override)
 
-from dem_helpers import PAIR, edited_text  # noqa: E402
+from tests.support import PAIR, edited_text  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # every shipped scene (sweep files, which name a scene with a top-level `scene` key, excepted)

@@ -29,8 +29,9 @@ from dpib_taichi.validation import (
     observed_order,
     poisson,
 )
+from tests.support import ROOT as SUPPORT_ROOT, child_env
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = str(SUPPORT_ROOT)
 STEPS_PER_TC = [10, 20, 50, 100, 200]
 POISSON_N = [8, 16, 32]
 CHANNEL_N = [4, 8, 16]
@@ -74,8 +75,7 @@ print("RESULT " + json.dumps(out))
 def f32_coarsest():
     """The coarsest settings in f32 (a child process): binary collisions at t_c/10, Poisson at 8^3
     (MGPCG to 1e-4: the f32 residual cannot go far below n^2 x 2e-8)."""
-    env = dict(os.environ, TI_SKIP_VERSION_CHECK="ON",
-               PYTHONPATH=os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p))
+    env = child_env()
     proc = subprocess.run([sys.executable, "-c", F32_CHILD, os.environ.get("DPIB_TEST_ARCH", "cpu")],
                           capture_output=True, text=True, env=env, cwd=ROOT, timeout=1800, check=False)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 
-from dem_helpers import scene_from, started_model
+from tests.support import scene_from, started_model
 
 
 def test_closed_box_drag_exchange_is_exact():

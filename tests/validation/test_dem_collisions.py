@@ -11,7 +11,7 @@ with Coulomb cap approximates.
 import numpy as np
 import pytest
 
-from dem_helpers import GLASS, TABLE1, scene_from, started_model, track
+from tests.support import GLASS, TABLE1, scene_from, started_model, track
 from dpib_taichi.scene import derived as dv
 
 R = 2.5e-4

@@ -7,7 +7,7 @@ third law), so a cluster away from walls keeps its total momentum to round-off.
 """
 import numpy as np
 
-from dem_helpers import GLASS, TABLE1, scene_from, started_model, track
+from tests.support import GLASS, TABLE1, scene_from, started_model, track
 
 R = 2.5e-4
 ALL_WALLS = ["x-", "x+", "y-", "y+", "z-", "z+"]

@@ -9,7 +9,7 @@ Air: rho 1.2 kg/m^3, mu 1.8e-5 Pa s; 0.5 mm beads on a jittered lattice, held fi
 """
 import pytest
 
-from dem_helpers import scene_from, started_model
+from tests.support import scene_from, started_model
 
 RHO, MU, D = 1.2, 1.8e-5, 5e-4
 BOX = [0.006, 0.006, 0.024]

@@ -27,7 +27,7 @@ References:
 import numpy as np
 import pytest
 
-from dem_helpers import scene_from, started_model
+from tests.support import scene_from, started_model
 from dpib_taichi.errors import SceneError
 from dpib_taichi.physics.fluid.flow import FlowSolver, flow_dt
 from dpib_taichi.physics.fluid.grid import Grid

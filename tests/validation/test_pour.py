@@ -8,7 +8,7 @@ below 1% of a diameter.
 """
 import numpy as np
 
-from dem_helpers import scene_from, started_model
+from tests.support import scene_from, started_model
 from dpib_taichi.analysis.bed import solid_fraction
 
 D = 5e-4

@@ -13,7 +13,7 @@ still 3,900 times shorter than the bead's drag relaxation time (about 0.39 s at 
 against 3.681686 with k_n = 100 N/m and dt = 1e-5 s (3e-6 apart); max |w_gas| 8.9e-3 m/s (0.24%
 of the bead's speed) in both.
 """
-from dem_helpers import scene_from, started_model
+from tests.support import scene_from, started_model
 
 H = 5.0
 

@@ -1,13 +1,43 @@
-"""Small helpers shared by the DEM tests: scenes from dicts, one cached model per capacity."""
+"""What the tests share: the repository root, the ``dpib`` command in a subprocess, scenes built
+from dicts and models on one cached DEM per capacity (so the compiled kernels are shared).
+
+Imported as ``from tests.support import ...`` (tests/ is a package; pytest puts the repository
+root on the path through tests/conftest.py).
+"""
 from __future__ import annotations
 
 import copy
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 
 from dpib_taichi import model as model_mod
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def child_env(**extra):
+    """The environment a child process of a test runs in: the parent's, without Taichi's
+    version check (no network on CI), off-screen plots, this checkout first on the path (the
+    child imports the dpib_taichi under test), plus ``extra``."""
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
+    return dict(os.environ, TI_SKIP_VERSION_CHECK="ON", MPLBACKEND="Agg", PYTHONPATH=path, **extra)
+
+
+def dpib(*args, check=True, env=None, cwd=ROOT, **kw):
+    """Run ``python -m dpib_taichi ARGS`` in a subprocess (output captured as text); with
+    ``check``, fail the test with the command's output when it exits non-zero."""
+    p = subprocess.run([sys.executable, "-m", "dpib_taichi", *map(str, args)], capture_output=True,
+                       text=True, env=env if env is not None else child_env(), cwd=cwd, **kw)
+    if check and p.returncode != 0:
+        raise AssertionError(f"dpib {' '.join(map(str, args))} -> {p.returncode}\n{p.stdout}\n{p.stderr}")
+    return p
+
 
 GLASS = dict(density=2500.0, diameter=5e-4)
 TABLE1 = dict(k_n=100.0, e_n=0.97, e_t=0.33, friction=0.1)
