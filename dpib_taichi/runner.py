@@ -80,6 +80,11 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
             live.clear()
         hooks.append(live)
     if resume:
+        missing = sorted(set(model.state()) - set(ck))
+        if missing:  # a run file of another checkpoint layout: refused before anything is cut
+            raise UsageError(f"--resume: the checkpoint in {path} lacks {', '.join(missing)} (written by "
+                             f"dpib_taichi {attrs.get('version', '?')}, this is {__version__}); rerun it "
+                             "without --resume")
         dd = sc.derived
         truncate_after(path, float(ck["time"]), int(ck["step"]), dd["series_steps"], dd["snapshot_steps"])
         model.set_state(ck)

@@ -42,6 +42,31 @@ def dpib(*args, check=True, env=None, cwd=ROOT, **kw):
 GLASS = dict(density=2500.0, diameter=5e-4)
 TABLE1 = dict(k_n=100.0, e_n=0.97, e_t=0.33, friction=0.1)
 
+# Table 1's contact made strongly dissipative (e_n = 0.5): small poured beds settle in a few ms.
+DISSIPATIVE = dict(k_n=100.0, e_n=0.5, e_t=0.33, friction=0.1)
+
+
+def small_bed(name, size, count, end, *, seed=None, diameter_std=None, **sections):
+    """A scene (dict) of ``count`` 0.5 mm glass beads filled from the lattice into a closed box of
+    ``size`` (m) under gravity, the DISSIPATIVE contact, run to ``end`` (s); each of
+    ``sections`` (e.g. ``time={...}``, ``output={...}``, ``render={...}``) merged key by key."""
+    particles = dict(diameter=5e-4, density=2500.0, count=count)
+    if diameter_std is not None:
+        particles["diameter_std"] = diameter_std
+    if seed is not None:
+        particles["seed"] = seed
+    data = {"name": name, "domain": {"size": list(size)}, "particles": particles,
+            "contact": dict(DISSIPATIVE), "time": {"end": end}}
+    for section, keys in sections.items():
+        data.setdefault(section, {}).update(keys)
+    return data
+
+
+def scene_toml(data):
+    """A scene dict as TOML text."""
+    return toml_text.dumps(copy.deepcopy(data))
+
+
 # A valid two-bead scene (0.5 mm glass, Table 1 contact of Xu et al. 2013) for the schema tests.
 PAIR = {
     "name": "pair",

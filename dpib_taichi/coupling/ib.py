@@ -263,7 +263,7 @@ class IBCoupler:
     """Direct-forcing immersed boundary between an Intruder and the gas (module docstring).
 
     grid: a Grid built with ib=True (f_ib_x/y/z are written here); flow: the FlowSolver on it;
-    body: the Intruder (reads x, v, omega; writes f_fluid, t_fluid); rho_f: gas density,
+    body: the Intruder (reads x, v, w; writes f_fluid, t_fluid); rho_f: gas density,
     kg/m^3 (None: flow.rho; must equal it); n_md: forcing passes per step (>= 1; 1 is
     Uhlmann's single direct forcing); retraction r_d: markers on the sphere of radius
     D/2 - r_d h (0 <= r_d < D/(2h)); internal: "grid" (Kempe and Froehlich 2012: the
@@ -422,11 +422,11 @@ class IBCoupler:
     @ti.kernel
     def _force(self, rho: float, dt: float):
         """One forcing pass: u_l from u*, F_l += a_l (U_l - u_l), U_l = V + Omega x r_l.
-        Reads body.x, body.v, body.omega, r_l, grid.u_star/v_star/w_star, grid.eps,
+        Reads body.x, body.v, body.w, r_l, grid.u_star/v_star/w_star, grid.eps,
         grid.beta_x/y/z; writes u_l, updates F_l."""
         g = self.grid
         V = self.body.v[None]
-        Om = self.body.omega[None]
+        Om = self.body.w[None]
         for l in self.r_l:
             r = self.r_l[l]
             X = self.body.x[None] + r
@@ -522,7 +522,7 @@ class IBCoupler:
     def _finish(self, rho: float, dt: float, primed: ti.i32, gx: float, gy: float, gz: float,
                 m_f: float, i_f: float, grid_internal: ti.template()):
         """Force and torque on the body (module docstring), serial sums over the markers.
-        m_f = V_p (m^3), i_f = (2/5) V_p R^2 (m^5). Reads F_l, r_l, body.v, body.omega, v_prev,
+        m_f = V_p (m^3), i_f = (2/5) V_p R^2 (m^5). Reads F_l, r_l, body.v, body.w, v_prev,
         w_prev, u_int, l_int, u_int_prev, l_int_prev; writes force_ib, torque_ib, body.f_fluid,
         body.t_fluid, v_prev, w_prev, u_int_prev, l_int_prev."""
         fs = ti.Vector([0.0, 0.0, 0.0])
@@ -533,7 +533,7 @@ class IBCoupler:
             fs += f
             ts += self.r_l[l].cross(f)
         V = self.body.v[None]
-        Om = self.body.omega[None]
+        Om = self.body.w[None]
         dp = ti.Vector([0.0, 0.0, 0.0])  # d/dt int_Vp u dV
         dl = ti.Vector([0.0, 0.0, 0.0])  # d/dt int_Vp r x u dV
         if ti.static(grid_internal):

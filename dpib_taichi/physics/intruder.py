@@ -74,7 +74,7 @@ class Intruder:
 
     diameter D (m) and density rho_I (kg/m^3), both > 0; position X (m); velocity V (m/s);
     angular_velocity Omega (rad/s); mode: "free" | "fixed" | "prescribed"; gravity g (m/s^2).
-    Fields (all 0-d): x, v, omega (state); vp, wp (velocities predicted at the end of the step,
+    Fields (all 0-d): x, v, w (state: X, V, Omega); vp, wp (velocities predicted at the end of the step,
     for the dashpots); f_contact, t_contact (written by the DEM, zero until then); f_fluid,
     t_fluid (written by the IB coupler); radius_f, inv_mass, inv_inertia, mode_f (run-time
     parameters, set by :meth:`configure`).
@@ -84,7 +84,7 @@ class Intruder:
                  angular_velocity=(0.0, 0.0, 0.0), mode: str = "free",
                  gravity=GRAVITY):
         v3 = lambda: ti.Vector.field(3, float, ())  # noqa: E731
-        self.x, self.v, self.omega = v3(), v3(), v3()
+        self.x, self.v, self.w = v3(), v3(), v3()
         self.vp, self.wp = v3(), v3()
         self.f_contact, self.t_contact = v3(), v3()
         self.f_fluid, self.t_fluid = v3(), v3()
@@ -129,19 +129,19 @@ class Intruder:
             v, w = np.zeros(3), np.zeros(3)
         self.x[None] = x.tolist()
         self.v[None] = v.tolist()
-        self.omega[None] = w.tolist()
+        self.w[None] = w.tolist()
         self.vp[None] = v.tolist()
         self.wp[None] = w.tolist()
         for f in (self.f_contact, self.t_contact, self.f_fluid, self.t_fluid):
             f[None] = [0.0, 0.0, 0.0]
 
-    STATE_FIELDS = ("x", "v", "omega", "vp", "wp", "f_contact", "t_contact", "f_fluid", "t_fluid")
+    STATE_FIELDS = ("x", "v", "w", "vp", "wp", "f_contact", "t_contact", "f_fluid", "t_fluid")
 
     def state(self) -> dict:
         """Host copy (numpy 3-vectors) of the state and the last forces (a device sync)."""
         get = lambda f: np.array(f[None].to_numpy(), dtype=float)  # noqa: E731
         return {"position": get(self.x), "velocity": get(self.v),
-                "angular_velocity": get(self.omega), "force_contact": get(self.f_contact),
+                "angular_velocity": get(self.w), "force_contact": get(self.f_contact),
                 "torque_contact": get(self.t_contact), "force_fluid": get(self.f_fluid),
                 "torque_fluid": get(self.t_fluid)}
 
@@ -165,7 +165,7 @@ class Intruder:
             dv = 0.5 * dt * a
             dw = 0.5 * dt * al
             self.v[None] += dv
-            self.omega[None] += dw
+            self.w[None] += dw
         return dv, dw
 
     @ti.func
@@ -176,17 +176,17 @@ class Intruder:
     @ti.kernel
     def kick_drift(self, dt: float):
         """V += (dt/2) A, Omega += (dt/2) alpha (free only); X += dt V (free, prescribed);
-        vp = V + (dt/2) A, wp likewise. Reads f_contact, t_contact, f_fluid, t_fluid, v, omega;
-        writes v, omega, x, vp, wp."""
+        vp = V + (dt/2) A, wp likewise. Reads f_contact, t_contact, f_fluid, t_fluid, v, w;
+        writes v, w, x, vp, wp."""
         dv, dw = self._kick(dt)
         self._drift(dt)
         self.vp[None] = self.v[None] + dv
-        self.wp[None] = self.omega[None] + dw
+        self.wp[None] = self.w[None] + dw
 
     @ti.kernel
     def kick(self, dt: float):
         """Second half kick with the forces at the new position (free only).
-        Reads f_contact, t_contact, f_fluid, t_fluid; writes v, omega."""
+        Reads f_contact, t_contact, f_fluid, t_fluid; writes v, w."""
         self._kick(dt)
 
     @ti.kernel
@@ -196,4 +196,4 @@ class Intruder:
         self._drift(dt)
         self._kick(dt)
         self.vp[None] = self.v[None]
-        self.wp[None] = self.omega[None]
+        self.wp[None] = self.w[None]

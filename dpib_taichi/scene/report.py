@@ -83,11 +83,11 @@ def describe(scene) -> str:
         if "t_c_pp" in dd:
             lines += [
                 f"bead-bead        k_n = {lpp.k_n:.4g} N/m  k_t = {lpp.k_t:.4g} N/m  e_n = {lpp.e_n:g}  "
-                f"e_t = {lpp.e_t:g}  mu = {lpp.friction:g}",
+                f"e_t = {lpp.e_t:g}  friction = {lpp.friction:g}",
                 f"                 eta_n = {dd['eta_n_pp']:.4g} kg/s  eta_t = {dd['eta_t_pp']:.4g} kg/s  "
                 f"t_c = {dd['t_c_pp']:.4g} s (mean pair), {dd['t_c_pp_min']:.4g} s (smallest pair)",
                 f"bead-wall        k_n = {lpw.k_n:.4g} N/m  k_t = {lpw.k_t:.4g} N/m  e_n = {lpw.e_n:g}  "
-                f"e_t = {lpw.e_t:g}  mu = {lpw.friction:g}",
+                f"e_t = {lpw.e_t:g}  friction = {lpw.friction:g}",
                 f"                 eta_n = {dd['eta_n_pw']:.4g} kg/s  eta_t = {dd['eta_t_pw']:.4g} kg/s  "
                 f"t_c = {dd['t_c_pw']:.4g} s (mean bead), {dd['t_c_pw_min']:.4g} s (smallest)",
             ]

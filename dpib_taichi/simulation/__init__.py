@@ -260,7 +260,7 @@ class Simulation:
                              f"at step {self.model.step_index}, t = {self.model.time:.6g} s")
 
     def _intruder_cfl(self):
-        """The flow step was chosen for a bound on the intruder's speed (scene/load.py); stop if
+        """The flow step was chosen for a bound on the intruder's speed (scene/numerics.py); stop if
         the intruder moves more than half a cell in one flow step (the IB forcing lags it)."""
         d = self.model.scene.derived
         v = float(np.linalg.norm(self.model.body.v[None].to_numpy()))

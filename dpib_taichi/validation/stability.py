@@ -32,7 +32,7 @@ Every case must end one of two ways, never with a NaN or a traceback:
   the offending key (e.g. ``time.dem_dt`` beyond t_c/8).
 
 Scenes: 0.5 mm glass (2500 kg/m^3), Table-1 contacts (k_n = 100 N/m, e_n = 0.97, e_t = 0.33,
-mu = 0.1) unless the case varies one of them; end time 200 collision times t_c (4,000 DEM
+friction = 0.1) unless the case varies one of them; end time 200 collision times t_c (4,000 DEM
 steps at the default t_c/20), so a case costs the same whatever k_n; gas cases 30 ms.
 
 * dense bed: 144 beads on a face-centred-cubic lattice (solid fraction 0.74, every bead
@@ -174,9 +174,9 @@ def _cases():
                         lambda e=e: dem_scene(contact=dict(e_t=e))))
     out.append(Case("e_n=0", "restitution", "dense bed, e_n = 0 (outside (0, 1])",
                     lambda: dem_scene(contact=dict(e_n=0.0)), expect="refused", refuse_key="contact.e_n"))
-    for mu in (0.0, 1.0):
-        out.append(Case(f"mu={mu:g}", "friction", f"dense bed, friction = {mu:g}",
-                        lambda mu=mu: dem_scene(contact=dict(friction=mu))))
+    for friction in (0.0, 1.0):
+        out.append(Case(f"friction={friction:g}", "friction", f"dense bed, friction = {friction:g}",
+                        lambda friction=friction: dem_scene(contact=dict(friction=friction))))
     out.append(Case("bed=dense", "packing", "dense bed (FCC, 144 beads, 0.05 m/s rms), Table 1",
                     lambda: dem_scene("dense")))
     out.append(Case("bed=loose", "packing", "loose bed (cubic 1.3 d, 150 beads, 0.15 m/s rms), Table 1",

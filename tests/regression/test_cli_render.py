@@ -24,30 +24,12 @@ import numpy as np
 import pytest
 
 from dpib_taichi.cli import main as dpib_main
-from tests.support import child_env, dpib
+from tests.support import child_env, dpib, scene_toml, small_bed
 
-SCENE = """
-name = "tiny"
-[domain]
-size = [0.004, 0.004, 0.008]
-[particles]
-diameter = 5e-4
-diameter_std = 2e-5
-density = 2500.0
-count = 300
-seed = 2
-[contact]
-k_n = 100.0
-e_n = 0.5
-e_t = 0.33
-friction = 0.1
-[time]
-end = 0.01
-dem_steps_per_collision = 10
-[output]
-series_interval = 0.001
-snapshot_interval = 0.002
-"""
+SCENE = scene_toml(small_bed("tiny", [0.004, 0.004, 0.008], 300, 0.01, seed=2, diameter_std=2e-5,
+                              time=dict(dem_steps_per_collision=10),
+                              output=dict(series_interval=0.001, snapshot_interval=0.002)))
+
 RENDER = """
 [render]
 interval = 0.0015

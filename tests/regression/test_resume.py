@@ -15,39 +15,22 @@ import time
 import h5py
 import numpy as np
 import pytest
-from tests.support import child_env, dpib
+from tests.support import child_env, dpib, scene_toml, small_bed
 
-SCENE = """
-name = "resume"
-[domain]
-size = [0.004, 0.004, 0.008]
-[particles]
-diameter = 5e-4
-diameter_std = 2e-5
-density = 2500.0
-count = {count}
-seed = 2
-[contact]
-k_n = 100.0
-e_n = 0.5
-e_t = 0.33
-friction = 0.1
-[time]
-end = {end}
-dem_steps_per_collision = 10
-reorder_steps = 50
-[output]
-series_interval = 0.001
-snapshot_interval = 0.005
-checkpoint_interval = {ckpt}
-"""
+def resume_scene(count, end, ckpt):
+    """300-ish beads settling in a 4 x 4 x 8 mm box, reordered every 50 steps, checkpoints every
+    ``ckpt`` s."""
+    return scene_toml(small_bed("resume", [0.004, 0.004, 0.008], count, end, seed=2, diameter_std=2e-5,
+                                time=dict(dem_steps_per_collision=10, reorder_steps=50),
+                                output=dict(series_interval=0.001, snapshot_interval=0.005,
+                                            checkpoint_interval=ckpt)))
 
 
 
 @pytest.fixture(scope="module")
 def scene_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("scene") / "resume.toml"
-    path.write_text(SCENE.format(count=300, end=0.02, ckpt=0.005))
+    path.write_text(resume_scene(count=300, end=0.02, ckpt=0.005))
     return path
 
 
@@ -294,3 +277,21 @@ def test_run_scene_from_python_gives_the_command_lines_run(scene_file, reference
     run_scene(scene_file, tmp_path / "py", overrides=["time.end=0.005"], arch=arch, quiet=True, force=True)
     with h5py.File(path, "r") as f:
         assert f.attrs["status"] == "finished" and abs(int(f.attrs["steps"]) - steps / 2) <= 1
+
+
+def test_resume_refuses_a_checkpoint_of_another_layout(reference, scene_file, tmp_path):
+    """A checkpoint without a field this version restores (here the beads' predicted angular
+    velocities, as a run file of another layout would be): --resume exits 2 naming the field,
+    and the run file is left byte for byte (refused before it is truncated)."""
+    import shutil
+    out = tmp_path / "out"
+    out.mkdir()
+    shutil.copy(reference[-1], out / "run.h5")
+    with h5py.File(out / "run.h5", "a") as f:
+        del f["checkpoint/wp"]
+    before = (out / "run.h5").read_bytes()
+    p = dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--resume",
+             "--set", "time.end=0.03", check=False)
+    assert p.returncode == 2, p.stderr
+    assert "lacks wp" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert (out / "run.h5").read_bytes() == before

@@ -40,9 +40,8 @@ from dpib_taichi import backend, cli
 from dpib_taichi import simulation as simulation_mod
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import derived_attrs, load_scene
-from tests.support import ROOT as SUPPORT_ROOT, child_env
+from tests.support import child_env
 
-ROOT = str(SUPPORT_ROOT)
 # the in-process runs ask for the arch the session's Taichi already runs on (conftest), so
 # backend.init keeps it (another arch would ti.reset() it under the other tests of this worker)
 ARCH = os.environ.get("DPIB_TEST_ARCH", "cpu")

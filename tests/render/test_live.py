@@ -12,29 +12,11 @@ import pytest
 from dpib_taichi import model as model_mod
 from dpib_taichi.render import live
 from dpib_taichi.scene.load import load_scene
+from tests.support import scene_toml, small_bed
 
-SCENE = """
-name = "live"
-[domain]
-size = [0.003, 0.003, 0.006]
-[particles]
-diameter = 5e-4
-density = 2500.0
-count = 60
-seed = 4
-[contact]
-k_n = 100.0
-e_n = 0.5
-e_t = 0.33
-friction = 0.1
-[time]
-end = 0.002
-dem_steps_per_collision = 10
-[render]
-interval = 0.0005
-width = 64
-height = 48
-"""
+SCENE = scene_toml(small_bed("live", [0.003, 0.003, 0.006], 60, 0.002, seed=4,
+                              time=dict(dem_steps_per_collision=10),
+                              render=dict(interval=0.0005, width=64, height=48)))
 
 
 @pytest.fixture(scope="module")

@@ -17,9 +17,9 @@ import sys
 import pytest
 
 from dpib_taichi import backend, cli
-from tests.support import ROOT as SUPPORT_ROOT, PAIR, child_env, edited_text
+from dpib_taichi.physics.fluid.pressure import PressureSolver
+from tests.support import PAIR, child_env, edited_text
 
-ROOT = str(SUPPORT_ROOT)
 
 BASE = PAIR  # each case breaks it once
 
@@ -330,3 +330,13 @@ def test_run_file_that_is_a_folder_is_refused(tmp_path, capsys):
         _, stderr = capsys.readouterr()
         assert rc == 2 and "is a folder, not a run file" in stderr
     assert (tmp_path / "out" / "run.h5" / "keep").read_bytes() == OLD
+
+
+def test_pressure_solver_bad_input_messages():
+    """Unknown faces, malformed bc specs and methods are refused with the offending value."""
+    with pytest.raises(ValueError, match="unknown face"):
+        PressureSolver((4, 4, 4), (1, 1, 1), {"top": "neumann"})
+    with pytest.raises(ValueError, match="dirichlet"):
+        PressureSolver((4, 4, 4), (1, 1, 1), {"z+": ("dirichlet",)})
+    with pytest.raises(ValueError, match="method"):
+        PressureSolver((4, 4, 4), (1, 1, 1), method="sor")

@@ -30,10 +30,10 @@ from dpib_taichi.physics.fluid.flow import flow_dt
 from dpib_taichi.scene import schema, toml_text
 from dpib_taichi.scene.load import load_scene
 from dpib_taichi.scene.numerics import NO_CONTACT
+from tests.support import ROOT, TABLE1, scene_toml, small_bed
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SCENES = os.path.join(ROOT, "scenes")
-TABLE1 = {"k_n": 100.0, "e_n": 0.97, "e_t": 0.33, "friction": 0.1}
+
 BEAD_WORDS = ("beads ", "bead mass", "bead-bead", "bead-wall", "neighbour cells", "run-time est.", "bead-intruder")
 
 
@@ -227,22 +227,7 @@ def test_contacts_that_can_happen_need_contact(tmp_path, capsys, edit, pairs):
 
 # ---- prepared beds and bed files: density and box inherited ----------------------------------------
 
-BED = """
-name = "tiny_prep"
-[domain]
-size = [0.004, 0.004, 0.008]
-[particles]
-diameter = 5e-4
-density = 2500.0
-count = 30
-[contact]
-k_n = 100.0
-e_n = 0.5
-e_t = 0.33
-friction = 0.1
-[time]
-end = 0.01
-"""
+BED = scene_toml(small_bed("tiny_prep", [0.004, 0.004, 0.008], 30, 0.01))
 
 
 def prepared(tmp_path, **particles):

@@ -7,10 +7,13 @@ checkpoint round trip is exact: the DEM + intruder step is deterministic (gather
 the intruder's reaction summed in a fixed order), so restoring a state and stepping again gives
 the same bits.
 """
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
-from tests.support import GLASS, TABLE1, started_model
+from tests.support import GLASS, ROOT, TABLE1, child_env, started_model
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import load_scene
 
@@ -73,3 +76,28 @@ def test_intruder_checkpoint_round_trip_is_exact():
         assert np.array_equal(a_body[k], b_body[k]), k
     for k in a:
         assert np.array_equal(a[k], b[k]), k
+
+
+def test_no_fluid_section_builds_no_gas(tmp_path):
+    """A DEM-only run imports no gas or coupling module and allocates no grid (subprocess)."""
+    code = """
+import sys
+from dpib_taichi import backend
+backend.init("cpu", "f64")
+from dpib_taichi.scene.load import load_scene
+from dpib_taichi.model import build
+sc = load_scene(%r)
+m = build(sc)
+m.start()
+for _ in range(5):
+    m.step()
+assert m.gas is None
+bad = [k for k in sys.modules if k.startswith(("dpib_taichi.physics.fluid", "dpib_taichi.coupling"))]
+print("GAS_MODULES", bad)
+""" % ("scenes/two_beads.toml",)
+    script = tmp_path / "probe.py"
+    script.write_text(code)
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=ROOT,
+                       env=child_env())
+    assert p.returncode == 0, p.stderr
+    assert "GAS_MODULES []" in p.stdout

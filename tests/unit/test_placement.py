@@ -1,5 +1,5 @@
-"""Initial bead sets of count / fill_height scenes (dpib_taichi/physics/dem/placement.py, as the loader
-dpib_taichi/scene/load.py calls it).
+"""Initial bead sets of count / fill_height scenes (dpib_taichi/physics/dem/placement.py, as the
+loader's bead sources, dpib_taichi/scene/beads.py, call it).
 
 Fast: numpy only, no Taichi kernel is built. References:
 - diameters: a Gaussian N(d, s) truncated at d +- 3 s. With a = 3, phi, Phi the standard normal

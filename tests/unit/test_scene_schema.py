@@ -20,9 +20,8 @@ from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import (MIN_STEPS_PER_COLLISION, derived_attrs, describe, load_scene,
                                     parse_override)
 
-from tests.support import PAIR, edited_text  # noqa: E402
+from tests.support import PAIR, ROOT, edited_text  # noqa: E402
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # every shipped scene (sweep files, which name a scene with a top-level `scene` key, excepted)
 SCENES = sorted(p for p in glob.glob(os.path.join(ROOT, "scenes", "**", "*.toml"), recursive=True)
                 if not any(line.startswith("scene =") for line in open(p)))
@@ -436,3 +435,45 @@ def test_check_validates_every_point_of_a_sweep_file(capsys):
     assert cli.main(["check", os.path.join(ROOT, "scenes", "paper", "sweep.toml")]) == 0
     out = capsys.readouterr().out
     assert "13 point(s)" in out and "all valid" in out and "DEM step" in out
+
+
+# ---- periodic boxes: what they refuse ----------------------------------------------------------
+
+PERIODIC_BASE = {
+    "domain": {"size": [0.004, 0.004, 0.004], "periodic": ["x", "y"]},
+    "particles": {"diameter": 5e-4, "density": 2500.0, "count": 20},
+    "contact": {"k_n": 100.0, "e_n": 0.97, "e_t": 0.33, "friction": 0.1},
+    "time": {"end": 0.001},
+}
+
+
+@pytest.mark.parametrize("edit, expect", [
+    ({"domain": {"walls": ["x-", "x+", "z-"]}}, "domain.walls"),
+    ({"intruder": {"diameter": 0.001, "density": 7800.0, "position": [0.002, 0.002, 0.003]}}, "domain.periodic"),
+    ({"fluid": {"density": 1.2, "viscosity": 1.8e-5, "cells": [1, 2, 2]}}, "fluid.cells"),
+    ({"domain": {"size": [0.0015, 0.004, 0.004]}}, "a periodic axis must be at least 3 neighbour cells"),
+    ({"particles": {"lattice": "fcc"}}, "particles.lattice"),
+])
+def test_periodic_scene_refusals(edit, expect):
+    data = {k: dict(v) for k, v in PERIODIC_BASE.items()}
+    for sec, vals in edit.items():
+        data.setdefault(sec, {}).update(vals)
+    with pytest.raises(SceneError) as exc:
+        load_scene(text=toml_text.dumps(data), name="bad")
+    print(exc.value)
+    assert expect in str(exc.value)
+
+
+def test_beads_cut_by_a_wall_are_refused():
+    # a bead of a periodic bed sits across the seam at x = 0; in a walled box it is cut by x-
+    data = {"domain": {"size": [0.004, 0.004, 0.004]},
+            "particles": {"diameter": 5e-4, "density": 2500.0,
+                          "positions": [[0.00002, 0.002, 0.002], [0.002, 0.002, 0.002]]},
+            "contact": {"k_n": 100.0, "e_n": 0.97, "e_t": 0.33, "friction": 0.1},
+            "time": {"end": 0.001}}
+    with pytest.raises(SceneError) as exc:
+        load_scene(text=toml_text.dumps(data), name="cut")
+    print(exc.value)
+    assert "overlap the wall x-" in str(exc.value) and "bead 0" in str(exc.value)
+    data["domain"]["periodic"] = ["x"]  # the same beads in a box periodic in x: accepted
+    assert load_scene(text=toml_text.dumps(data), name="cut").beads.n == 2

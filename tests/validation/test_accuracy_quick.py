@@ -29,9 +29,8 @@ from dpib_taichi.validation import (
     observed_order,
     poisson,
 )
-from tests.support import ROOT as SUPPORT_ROOT, child_env
+from tests.support import ROOT, child_env
 
-ROOT = str(SUPPORT_ROOT)
 STEPS_PER_TC = [10, 20, 50, 100, 200]
 POISSON_N = [8, 16, 32]
 CHANNEL_N = [4, 8, 16]

@@ -20,8 +20,8 @@ import pytest
 from dpib_taichi import cli
 from dpib_taichi.scene import toml_text
 from dpib_taichi.scene.load import load_scene
+from tests.support import ROOT
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 SCENE = os.path.join(ROOT, "scenes", "bed_small.toml")

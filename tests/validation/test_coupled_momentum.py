@@ -8,8 +8,6 @@ opposite (frozen-beta drag after the semi-implicit gas step, adjoint CIC
 weights), so the beads' momentum change equals minus the drag source summed over
 the grid, to round-off.
 """
-import subprocess
-import sys
 
 import numpy as np
 
@@ -44,28 +42,3 @@ def test_closed_box_drag_exchange_is_exact():
     print(f"{flow_steps} flow steps, max |sum F_d + sum s_p V| / sum |F_d| = {worst:.2e}")
     assert flow_steps >= 5
     assert worst < 1e-12
-
-
-def test_no_fluid_section_builds_no_gas(tmp_path):
-    """A DEM-only run imports no gas or coupling module and allocates no grid (subprocess)."""
-    code = """
-import sys
-from dpib_taichi import backend
-backend.init("cpu", "f64")
-from dpib_taichi.scene.load import load_scene
-from dpib_taichi.model import build
-sc = load_scene(%r)
-m = build(sc)
-m.start()
-for _ in range(5):
-    m.step()
-assert m.gas is None
-bad = [k for k in sys.modules if k.startswith(("dpib_taichi.physics.fluid", "dpib_taichi.coupling"))]
-print("GAS_MODULES", bad)
-""" % ("scenes/two_beads.toml",)
-    script = tmp_path / "probe.py"
-    script.write_text(code)
-    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=str(
-        __import__("pathlib").Path(__file__).resolve().parents[2]))
-    assert p.returncode == 0, p.stderr
-    assert "GAS_MODULES []" in p.stdout

@@ -17,8 +17,8 @@ import numpy as np
 
 from dpib_taichi import cli
 from dpib_taichi.scene import toml_text
+from tests.support import ROOT
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SCENE = os.path.join(ROOT, "scenes", "bed_small.toml")
 
 

@@ -25,14 +25,10 @@ References:
   with the key named; so are beads cut by a wall (a periodic bed read into a walled box).
 """
 import numpy as np
-import pytest
 
 from tests.support import scene_from, started_model
-from dpib_taichi.errors import SceneError
 from dpib_taichi.physics.fluid.flow import FlowSolver, flow_dt
 from dpib_taichi.physics.fluid.grid import Grid
-from dpib_taichi.scene import toml_text
-from dpib_taichi.scene.load import load_scene
 
 L = 0.004
 CONTACT = dict(k_n=100.0, e_n=0.9, e_t=0.33, friction=0.1)
@@ -219,43 +215,3 @@ def test_pressure_forces_of_gas_and_beads_cancel_along_periodic_axes():
                 assert abs(fp[:, axis].sum() + gas[axis].sum()) <= 1e-12 * scale, (s, axis)
             checked += 1
     assert checked == 4
-
-
-BASE = {
-    "domain": {"size": [0.004, 0.004, 0.004], "periodic": ["x", "y"]},
-    "particles": {"diameter": 5e-4, "density": 2500.0, "count": 20},
-    "contact": {"k_n": 100.0, "e_n": 0.97, "e_t": 0.33, "friction": 0.1},
-    "time": {"end": 0.001},
-}
-
-
-@pytest.mark.parametrize("edit, expect", [
-    ({"domain": {"walls": ["x-", "x+", "z-"]}}, "domain.walls"),
-    ({"intruder": {"diameter": 0.001, "density": 7800.0, "position": [0.002, 0.002, 0.003]}}, "domain.periodic"),
-    ({"fluid": {"density": 1.2, "viscosity": 1.8e-5, "cells": [1, 2, 2]}}, "fluid.cells"),
-    ({"domain": {"size": [0.0015, 0.004, 0.004]}}, "a periodic axis must be at least 3 neighbour cells"),
-    ({"particles": {"lattice": "fcc"}}, "particles.lattice"),
-])
-def test_periodic_scene_refusals(edit, expect):
-    data = {k: dict(v) for k, v in BASE.items()}
-    for sec, vals in edit.items():
-        data.setdefault(sec, {}).update(vals)
-    with pytest.raises(SceneError) as exc:
-        load_scene(text=toml_text.dumps(data), name="bad")
-    print(exc.value)
-    assert expect in str(exc.value)
-
-
-def test_beads_cut_by_a_wall_are_refused():
-    # a bead of a periodic bed sits across the seam at x = 0; in a walled box it is cut by x-
-    data = {"domain": {"size": [0.004, 0.004, 0.004]},
-            "particles": {"diameter": 5e-4, "density": 2500.0,
-                          "positions": [[0.00002, 0.002, 0.002], [0.002, 0.002, 0.002]]},
-            "contact": {"k_n": 100.0, "e_n": 0.97, "e_t": 0.33, "friction": 0.1},
-            "time": {"end": 0.001}}
-    with pytest.raises(SceneError) as exc:
-        load_scene(text=toml_text.dumps(data), name="cut")
-    print(exc.value)
-    assert "overlap the wall x-" in str(exc.value) and "bead 0" in str(exc.value)
-    data["domain"]["periodic"] = ["x"]  # the same beads in a box periodic in x: accepted
-    assert load_scene(text=toml_text.dumps(data), name="cut").beads.n == 2

@@ -239,16 +239,6 @@ def test_not_converged_raises(grids):
         assert "relative residual" in str(e) and f"{e.residual:.3e}" in str(e)
 
 
-def test_bad_input_messages():
-    """Unknown faces, malformed bc specs and methods are refused with the offending value."""
-    with pytest.raises(ValueError, match="unknown face"):
-        PressureSolver((4, 4, 4), (1, 1, 1), {"top": "neumann"})
-    with pytest.raises(ValueError, match="dirichlet"):
-        PressureSolver((4, 4, 4), (1, 1, 1), {"z+": ("dirichlet",)})
-    with pytest.raises(ValueError, match="method"):
-        PressureSolver((4, 4, 4), (1, 1, 1), method="sor")
-
-
 @pytest.mark.parametrize("shape, bc, periodic, serial_below, fused_from", [
     ((32, 32, 32), TOP_DIRICHLET, (), 32768, 1),     # a parallel level above the serial ones (CPU default)
     ((16, 16, 16), TOP_DIRICHLET, (), 4096, 1),      # the same with the GPU's threshold

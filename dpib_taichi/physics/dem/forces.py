@@ -32,7 +32,7 @@ forces reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rp
 pair_sm, wall_dt, wall_mask, rev_start, rev_n, inbox, inbox_stamp (and f_ext, the intruder's
 state); writes stamp, pair_dt, inbox, inbox_stamp, f, t, wall_dt, wall_mask, max_overlap, flags
 (and int_dt, c_on, c_f, c_t; v, w with a kick, see forces()).
-intruder_contacts reads c_on, c_f, c_t, the intruder's x, v, omega, vp, wp, int_wall_dt, box,
+intruder_contacts reads c_on, c_f, c_t, the intruder's x, v, w, vp, wp, int_wall_dt, box,
 wall_on; writes blk_f, blk_t, int_wall_dt, the intruder's f_contact, t_contact, int_overlap,
 flags.
 """
@@ -54,7 +54,7 @@ class Forces:
         self.wall_mask = ti.field(ti.i32, N)  # bit wl: wall_dt[i, wl] may be nonzero
         self.gravity = ti.Vector.field(3, float, ())
         self.wall_on = ti.field(ti.i32, 6)
-        # [pair type: 0 bead-bead, 1 bead-wall, 2 bead-intruder, 3 intruder-wall][k_n, k_t, c_n, c_t, mu]
+        # [pair type: 0 bead-bead, 1 bead-wall, 2 bead-intruder, 3 intruder-wall][k_n, k_t, c_n, c_t, friction]
         self.law = ti.field(float, (4, 5))
         self.skin = ti.field(float, ())  # gap within which a contact may start inside a step
         if body is not None:
@@ -94,9 +94,9 @@ class Forces:
         box = self.box[None]
         S = ti.static(self.slots)
         P = ti.static(self.pair_capacity)
-        k_n, k_t, c_n, c_t, mu = (self.law[0, 0], self.law[0, 1], self.law[0, 2],
+        k_n, k_t, c_n, c_t, friction = (self.law[0, 0], self.law[0, 1], self.law[0, 2],
                                   self.law[0, 3], self.law[0, 4])
-        wk_n, wk_t, wc_n, wc_t, wmu = (self.law[1, 0], self.law[1, 1], self.law[1, 2],
+        wk_n, wk_t, wc_n, wc_t, wfriction = (self.law[1, 0], self.law[1, 1], self.law[1, 2],
                                        self.law[1, 3], self.law[1, 4])
         limit = self.overlap_limit[None]
         skin = self.skin[None]
@@ -144,7 +144,7 @@ class Forces:
                     v_half = vi - self.v[j] + nrm.cross(ri * wi + rj * self.w[j])
                     v_rel = vpi - self.vp[j] + nrm.cross(ri * wpi + rj * self.wp[j])
                     f_n, f_t, d_c, phi = spring_dashpot(
-                        delta, nrm, v_half, v_rel, d_old, k_n, k_t, eta_n, eta_t, mu, dt)
+                        delta, nrm, v_half, v_rel, d_old, k_n, k_t, eta_n, eta_t, friction, dt)
                     if phi > 0.0:
                         self.pair_dt[e] = d_c
                         held = False
@@ -185,7 +185,7 @@ class Forces:
                         v_half = vi + nrm.cross(ri * wi)
                         v_rel = vpi + nrm.cross(ri * wpi)
                         f_n, f_t, d_w, phi = spring_dashpot(
-                            delta, nrm, v_half, v_rel, d_old, wk_n, wk_t, weta_n, weta_t, wmu, dt)
+                            delta, nrm, v_half, v_rel, d_old, wk_n, wk_t, weta_n, weta_t, wfriction, dt)
                         if phi > 0.0:
                             self.wall_dt[i, wl] = d_w
                             wmask |= bit
@@ -257,7 +257,7 @@ class Forces:
             delta = rsum - dist2 * inv_dist
             eta_n, eta_t = damping_coefficients(self.law[2, 2], self.law[2, 3], self.law[2, 0],
                                                 self.law[2, 1], inv_mi + B.inv_mass[None])
-            v_half = vi - B.v[None] + nrm.cross(ri * wi + RI * B.omega[None])
+            v_half = vi - B.v[None] + nrm.cross(ri * wi + RI * B.w[None])
             v_rel = vpi - B.vp[None] + nrm.cross(ri * wpi + RI * B.wp[None])
             f_n, f_t, d_i, phi = spring_dashpot(delta, nrm, v_half, v_rel, self.int_dt[i],
                                                 self.law[2, 0], self.law[2, 1], eta_n, eta_t,
@@ -279,7 +279,7 @@ class Forces:
     def intruder_contacts(self, dt: float):
         """F_contact, T_contact on the intruder: the bead reactions summed in fixed blocks of
         REDUCE_BLOCK memory indices, the block sums serially, plus the intruder-wall contacts.
-        Reads c_on, c_f, c_t, body x, v, omega, vp, wp, int_wall_dt, box, walls;
+        Reads c_on, c_f, c_t, body x, v, w, vp, wp, int_wall_dt, box, walls;
         writes blk_f, blk_t, int_wall_dt, body.f_contact, body.t_contact, int_overlap, flags."""
         n = self.n[None]
         nb = (n + REDUCE_BLOCK - 1) // REDUCE_BLOCK
@@ -316,7 +316,7 @@ class Forces:
                     dist = (1.0 - side) * X.dot(e) + side * (box - X).dot(e)
                     delta = R - dist
                     if delta > -skin:
-                        v_half = B.v[None] + nrm.cross(R * B.omega[None])
+                        v_half = B.v[None] + nrm.cross(R * B.w[None])
                         v_rel = B.vp[None] + nrm.cross(R * B.wp[None])
                         f_n, f_t, d_w, phi = spring_dashpot(
                             delta, nrm, v_half, v_rel, self.int_wall_dt[wl], self.law[3, 0],

@@ -23,7 +23,7 @@ momentum, summed with float atomics (their last bits depend on the thread count;
 written out, never fed back into the dynamics).
 
 Fields: overlap_limit, d_max (run-time values), max_overlap, flags, n_escaped, sums.
-check_state reads x, v, w, pid, mass, box (and the intruder's x, v, omega); writes flags.
+check_state reads x, v, w, pid, mass, box (and the intruder's x, v, w); writes flags.
 park_escaped reads x, radius, mass, pid, wall_on, per_on, box, d_max, own_start; writes x, v, w,
 vp, wp, f, t, mass, radius, inv_mass, inv_inertia, hist_n, hist_pid, hist_dt, pair_dt, wall_dt,
 wall_mask (and f_ext), n_escaped, rebuild.
@@ -144,7 +144,7 @@ class Guards:
         if ti.static(self.has_body):
             B = self.body
             X = B.x[None]
-            if not (finite3(X) and finite3(B.v[None]) and finite3(B.omega[None])):
+            if not (finite3(X) and finite3(B.v[None]) and finite3(B.w[None])):
                 self.flags[F_INTRUDER] = I_NAN
             elif X[0] < 0.0 or X[1] < 0.0 or X[2] < 0.0 or X[0] > box[0] or X[1] > box[1] or X[2] > box[2]:
                 self.flags[F_INTRUDER] = I_ESCAPE

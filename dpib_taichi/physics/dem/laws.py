@@ -12,7 +12,7 @@ overlap delta = R_a + R_b - |r_a - r_b| > 0 and effective mass m_eff:
   tangential spring: the stored displacement is first turned into the current
   tangent plane (projected, then rescaled to its old length), then
       d_t <- d_t + v_t dt,   F_t = -k_t d_t - eta_t v_t
-  Coulomb cap: if |F_t| > mu |F_n| then F_t <- mu |F_n| F_t/|F_t| and the spring
+  Coulomb cap: if |F_t| > friction |F_n| then F_t <- friction |F_n| F_t/|F_t| and the spring
   is reset to match the cap, d_t = -(F_t + eta_t v_t)/k_t.
   torque on a: T_a = (-R_a n) x F_t (lever from a's centre to the contact point).
 
@@ -94,7 +94,7 @@ def damping_coefficients(c_n, c_t, k_n, k_t, inv_m_sum):
 
 
 @ti.pyfunc
-def spring_dashpot(delta, n, v_half, v_rel, d_t_old, k_n, k_t, eta_n, eta_t, mu, dt):
+def spring_dashpot(delta, n, v_half, v_rel, d_t_old, k_n, k_t, eta_n, eta_t, friction, dt):
     """Forces of one contact over one kick window: returns (f_n along n, F_t, new d_t, phi).
 
     delta: overlap at the window centre (m; may be slightly negative for a
@@ -103,7 +103,7 @@ def spring_dashpot(delta, n, v_half, v_rel, d_t_old, k_n, k_t, eta_n, eta_t, mu,
     advances d_t, midpoint rule); v_rel: the same predicted at t^{n+1}
     (dashpots, window; see the module docstring); d_t_old: stored
     tangential displacement (m); k_n, k_t (N/m); eta_n, eta_t dashpots (kg/s,
-    from damping_coefficients); mu friction; dt (s). phi in [0, 1] is the
+    from damping_coefficients); friction the Coulomb coefficient (-); dt (s). phi in [0, 1] is the
     fraction of the window in contact (0: no contact, forces zero).
     """
     v_n = v_rel.dot(n)
@@ -129,7 +129,7 @@ def spring_dashpot(delta, n, v_half, v_rel, d_t_old, k_n, k_t, eta_n, eta_t, mu,
         v_th = v_half - v_half.dot(n) * n
         d_t = rotate_into_plane(d_t_old, n) + v_th * (phi * dt)
         f_t = phi * (-k_t * d_t - eta_t * v_t)
-        cap = mu * ti.abs(f_n)
+        cap = friction * ti.abs(f_n)
         ft2 = f_t.dot(f_t)
         if ft2 > cap * cap:
             if ft2 > 0.0:

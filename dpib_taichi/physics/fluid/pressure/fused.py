@@ -150,8 +150,7 @@ def _mg_serial_vcycle(f0: _A3, x0: _A3, meta: _MI, nlev: ti.i32, per: _PER, swee
 # Why one launch for a small grid's solve: a CG iteration is ~4 launches (~30 per solve) of
 # ~50-150 us each from Python, against a few us of work per loop on a small grid. On the
 # 4 x 4 x 18 grid of tests/validation/test_minimum_fluidization.py a solve of 6 MGPCG iterations
-# takes 1.48 ms in one launch against 5.81 ms per kernel (min of 8 blocks, 2 threads;
-# benchmarks/small_coupled_step.py). The CG loop is one loop through three phases so that each
+# takes 1.48 ms in one launch against 5.81 ms per kernel (min of 8 blocks, 2 threads). The CG loop is one loop through three phases so that each
 # func is inlined once: written as _solve_cg's two loops, the kernel took 6.9 s to compile (first
 # call in a process), as it is 3.65 s.
 

@@ -60,7 +60,7 @@ METHODS = ("jacobi", "cg", "mgpcg")
 # a Dirichlet top, random coefficients, 2 threads) with every level on one thread in one launch
 # takes 0.35x (min) of the time of the per-kernel path with parallel loops on the levels of 4096
 # cells or more at 16^3, 0.63x at 32^3, 0.77x at 30 x 30 x 60 and 1.08x at 48^3
-# (benchmarks/small_grid_solve.py): the parallel loops' launches and thread wake-ups outweigh the
+# (a one-off experiment, kept in git history): the parallel loops' launches and thread wake-ups outweigh the
 # second core up to ~10^5 cells. 32768 takes the clear cases and keeps the fine level of grids
 # from 32^3 on parallel, where a machine with more cores may do better; their coarser levels
 # join the serial kernel. On a GPU one thread is one GPU thread, so the threshold is kept small
