@@ -4,7 +4,7 @@
                                         [--steps 2000] [--no-lammps] [--lammps-np 2]
                                         [--cache cold|warm] [--repeat 3] [--out DIR] [--quick]
 
-The bed (issue 2): N beads of 0.5 mm (Gaussian sigma 0.02 mm, truncated at
+The bed: N beads of 0.5 mm (Gaussian sigma 0.02 mm, truncated at
 3 sigma, seed 2), 2500 kg/m^3, in a box with a 2 x 2 cm footprint (the
 paper's 6 x 6 cm for N > 131,072, scaled by sqrt(N / 2.16e6)), walls on all
 faces but the top; k_n = 100 N/m, e_n = 0.97, e_t = 0.33, mu = 0.1 (k_t and

@@ -77,7 +77,9 @@ class Intruder:
     Fields (all 0-d): x, v, w (state: X, V, Omega); vp, wp (velocities predicted at the end of the step,
     for the dashpots); f_contact, t_contact (written by the DEM, zero until then); f_fluid,
     t_fluid (written by the IB coupler); radius_f, inv_mass, inv_inertia, mode_f (run-time
-    parameters, set by :meth:`configure`).
+    parameters, set by :meth:`configure`); packed, the STATE_FIELDS side by side, so that the
+    host reads the whole state and the forces in one transfer (:meth:`state`, a guard or an
+    output row: one read of device memory, not one per component).
     """
 
     def __init__(self, diameter: float, density: float, position, velocity=(0.0, 0.0, 0.0),
@@ -93,6 +95,7 @@ class Intruder:
         self.inv_mass = ti.field(float, ())
         self.inv_inertia = ti.field(float, ())
         self.mode_f = ti.field(ti.i32, ())
+        self.packed = ti.Vector.field(3, float, len(self.STATE_FIELDS))
         self.configure(diameter, density, mode, gravity)
         self.set_state(position, velocity, angular_velocity)
 
@@ -137,17 +140,28 @@ class Intruder:
 
     STATE_FIELDS = ("x", "v", "w", "vp", "wp", "f_contact", "t_contact", "f_fluid", "t_fluid")
 
+    @ti.kernel
+    def _pack(self):
+        """packed[k] = the k-th of STATE_FIELDS. Reads them; writes packed."""
+        for k in ti.static(range(len(self.STATE_FIELDS))):
+            self.packed[k] = ti.static(getattr(self, self.STATE_FIELDS[k]))[None]
+
+    def _read(self) -> dict:
+        """The STATE_FIELDS as numpy 3-vectors (float64), in one read of device memory."""
+        self._pack()
+        a = self.packed.to_numpy().astype(float)
+        return {k: a[i].copy() for i, k in enumerate(self.STATE_FIELDS)}
+
     def state(self) -> dict:
-        """Host copy (numpy 3-vectors) of the state and the last forces (a device sync)."""
-        get = lambda f: np.array(f[None].to_numpy(), dtype=float)  # noqa: E731
-        return {"position": get(self.x), "velocity": get(self.v),
-                "angular_velocity": get(self.w), "force_contact": get(self.f_contact),
-                "torque_contact": get(self.t_contact), "force_fluid": get(self.f_fluid),
-                "torque_fluid": get(self.t_fluid)}
+        """Host copy (numpy 3-vectors) of the state and the last forces (one device read)."""
+        r = self._read()
+        return {"position": r["x"], "velocity": r["v"], "angular_velocity": r["w"],
+                "force_contact": r["f_contact"], "torque_contact": r["t_contact"],
+                "force_fluid": r["f_fluid"], "torque_fluid": r["t_fluid"]}
 
     def checkpoint(self) -> dict:
         """Every field needed to resume bit for bit, as numpy arrays keyed by field name."""
-        return {k: np.array(getattr(self, k)[None].to_numpy(), dtype=float) for k in self.STATE_FIELDS}
+        return self._read()
 
     def restore(self, st: dict):
         for k in self.STATE_FIELDS:

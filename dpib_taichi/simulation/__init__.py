@@ -64,7 +64,7 @@ class Simulation:
                    kinetic_energy=s["kinetic_energy"], kinetic_rotational=s["kinetic_rotational"],
                    potential_gravity=s["potential_gravity"], elastic_energy=s["elastic_energy"],
                    momentum=s["momentum"], max_speed=s["max_speed"],
-                   max_overlap=float(dem.max_overlap[None]), escaped=int(dem.n_escaped[None]))
+                   max_overlap=s["max_overlap"], escaped=s["escaped"])
         if reset:
             dem.max_overlap[None] = 0.0
         if getattr(self.model, "gas", None) is not None:
@@ -125,9 +125,11 @@ class Simulation:
                 dem.check_state()
                 flags = dem.read_flags()
         if np.all(flags == BIG):
+            body = getattr(self.model, "body", None)
+            st = body.state() if body is not None else None  # one read, for both guards
             if getattr(self.model, "ib", None) is not None:
-                self._intruder_cfl()
-            self._energy_guard()
+                self._intruder_cfl(st)
+            self._energy_guard(st)
             self._clamp_guard()
             self.checked_step = self.model.step_index
             return
@@ -201,29 +203,29 @@ class Simulation:
                 return True
         return "intruder" in sc and sc["intruder"]["mode"] == "prescribed"
 
-    def mechanical_energy(self) -> tuple[float, float]:
+    def mechanical_energy(self, st: dict | None = None) -> tuple[float, float]:
         """(E, KE): beads' kinetic + gravitational + elastic energy, plus the intruder's kinetic
-        and gravitational energy, J."""
+        and gravitational energy, J (st: the intruder's state() when the caller has read it)."""
         s = self.model.dem.read_sums()
         e = s["kinetic_energy"] + s["potential_gravity"] + s["elastic_energy"]
         ke = s["kinetic_energy"]
         body = getattr(self.model, "body", None)
         if body is not None:
-            st = body.state()
+            st = st if st is not None else body.state()
             k = 0.5 * body.mass * float(st["velocity"] @ st["velocity"]) + \
                 0.5 * body.inertia * float(st["angular_velocity"] @ st["angular_velocity"])
             e += k - body.mass * float(np.dot(body.gravity, st["position"]))
             ke += k
         return e, ke
 
-    def _energy_guard(self):
+    def _energy_guard(self, st: dict | None = None):
         """Without a source the total mechanical energy can only fall (dashpots, friction, drag);
         a rise beyond time.max_energy_rise of the energy scale (the largest kinetic energy so far
         plus the work of lifting every bead by its diameter and the intruder by its own) means
         the integration is unstable."""
         if self._energy_source():
             return
-        e, ke = self.mechanical_energy()
+        e, ke = self.mechanical_energy(st)
         d = self.model.scene.derived
         g = float(np.linalg.norm(self.model.scene.data["domain"]["gravity"]))
         lift = d["n_beads"] * d["m_mean"] * g * d["d_mean"]
@@ -259,11 +261,11 @@ class Simulation:
                              "denser than the model allows (overlaps too large: a softer k_n or a too large step); "
                              f"at step {self.model.step_index}, t = {self.model.time:.6g} s")
 
-    def _intruder_cfl(self):
+    def _intruder_cfl(self, st: dict):
         """The flow step was chosen for a bound on the intruder's speed (scene/numerics.py); stop if
         the intruder moves more than half a cell in one flow step (the IB forcing lags it)."""
         d = self.model.scene.derived
-        v = float(np.linalg.norm(self.model.body.v[None].to_numpy()))
+        v = float(np.linalg.norm(st["velocity"]))
         if v * d["flow_dt"] > d["flow_cfl_intruder"]:
             raise RunFailure(f"the intruder moves {v:.4g} m/s, more than half a gas cell "
                              f"({2 * d['flow_cfl_intruder']:.4g} m) per flow step dt_f = {d['flow_dt']:.4g} s "

@@ -1,7 +1,7 @@
 """The README's main job (scenes/crater.toml) end to end at a tiny scale, through the command line.
 
-What it checks (issue 6): the scene prepares its bed on the first run and reuses the cached one
-after that; the run writes /intruder with the contact and gas forces apart (DESIGN section 6),
+What it checks: the scene prepares its bed on the first run and reuses the cached one
+after that; the run writes /intruder with the contact and gas forces apart (docs/runfile.md),
 the plots and the video; the intruder starts above the bed and is decelerated by it; and a run
 stopped halfway and resumed equals the uninterrupted one bit for bit (one thread; the
 checkpoint holds the intruder, its contact history and the IB's last velocity).

@@ -1,7 +1,7 @@
 """Run control through the real command line: resume bit for bit, SIGKILL, SIGINT, failures.
 
 Reference: the run N steps + `--resume` N steps must equal 2N steps in one
-run, bit for bit on the CPU with one thread (DESIGN section 6: the checkpoint
+run, bit for bit on the CPU with one thread (docs/runfile.md: the checkpoint
 holds the full state, contact history included). A run killed with SIGKILL
 leaves a readable run.h5 (copy-and-rename flushes) that `--resume` completes.
 """

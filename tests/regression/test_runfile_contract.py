@@ -1,8 +1,8 @@
-"""The run file and the `dpib run` contract, through the real command line (DESIGN section 6).
+"""The run file and the `dpib run` contract, through the real command line (docs/runfile.md).
 
 A tiny DEM-only scene (20 beads of 0.5 mm glass, 264 steps) run in-process with
 ``dpib_taichi.cli.main``. References:
-- DESIGN section 6, run file: root attributes scene (the TOML text as run, overrides applied),
+- docs/runfile.md, run file: root attributes scene (the TOML text as run, overrides applied),
   version, taichi_version, arch, steps, sim_time, wall_seconds, compile_seconds, status; /series
   one row per series interval (time, kinetic_energy, max_overlap, ...); /snapshots/NNNNNN with
   attribute time and particles/{position, velocity, angular_velocity, radius}; /checkpoint.
@@ -156,7 +156,7 @@ def t_c(m_eff):
 
 def test_root_attributes(first_run, scene):
     """scene, version, taichi_version, arch, precision, status, steps, sim_time, wall and compile
-    seconds (DESIGN section 6): the scene text parses to the scene run; steps = ceil(end/dt);
+    seconds (docs/runfile.md): the scene text parses to the scene run; steps = ceil(end/dt);
     sim_time = steps dt (1e-15 relative); 0 < compile_seconds, 0 < wall_seconds and their sum
     below the seconds the whole command took."""
     path, elapsed = first_run

@@ -1,7 +1,6 @@
 """A bead leaving through a face that is not a wall: by default the run stops with a failure
-naming the bead, the face, the step and the time (issue 2, DESIGN section 3); with
-domain.on_escape = "remove" such ejecta leave the run and it goes on (issue 6: impacts throw beads
-out).
+naming the bead, the face, the step and the time; with
+domain.on_escape = "remove" such ejecta leave the run and it goes on (impacts throw beads out).
 
 Reference: a bead thrown straight up at v0 from z0 in gravity passes the open top of a box of
 height L when v0^2 > 2 g (L - z0): here v0 = 1 m/s from 2 mm in a 20 mm box (reaches 53 mm), so
@@ -118,3 +117,32 @@ def test_bead_over_the_open_top_stops_the_run_by_default():
     assert m.step_index - 100 <= before < m.step_index  # guards every 100 steps and at each output
     assert flushes[-1][0] is False and flushes[-1][1].startswith("failed: bead left the domain")
     assert int(m.dem.n_escaped[None]) == 0
+
+
+def test_parallel_park_equals_the_serial_pass():
+    """park_escaped lists the leaving beads in parallel and parks them in memory order, one
+    thread each. Reference: the serial pass in memory order (_park_serial); tolerance zero (the
+    same sites and the same writes, bit for bit). 40 of 300 beads lifted over the open top, at
+    scattered memory positions, and 3 pushed through the floor (a wall: they stay, for the
+    escape guard)."""
+    from tests.support import small_bed
+    data = small_bed("park", [0.006, 0.006, 0.012], 300, 0.001, seed=3, domain=dict(on_escape="remove"))
+    m = started_model(load_scene(text=toml_text.dumps(data), name="park"))
+    dem = m.dem
+    n, top = dem.n[None], float(dem.box[None][2])
+    rng = np.random.default_rng(7)
+    x = dem.x.to_numpy()
+    moved = rng.choice(n, 43, replace=False)
+    x[moved[:40], 2] = top + 1e-3 + 2e-3 * rng.random(40)
+    x[moved[40:], 2] = -1e-4
+    dem.x.from_numpy(x)
+    start = dem.state()
+    dem._park_serial()
+    ref = dem.state()
+    dem.set_state(start)
+    dem.park_escaped()
+    got = dem.state()
+    assert int(ref["n_escaped"]) == 40 and int(dem.n_leaving[None]) == 40
+    for k in ref:
+        assert np.array_equal(ref[k], got[k]), k
+    assert np.all(got["radius"][moved[:40]] == 0.0) and np.all(got["radius"][moved[40:]] > 0.0)

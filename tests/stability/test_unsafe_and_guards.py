@@ -1,5 +1,5 @@
 """A scene beyond the DEM step limit: refused at load, or, forced with --unsafe, stopped by the
-run-time guards with the reason, the step and the time (issue 7).
+run-time guards with the reason, the step and the time.
 
 Reference: velocity Verlet on a linear spring is stable only for omega dt < 2, i.e.
 dt < (2/pi) t_c = 0.64 t_c (t_c = pi/omega, undamped): at dt = 0.9 t_c the resting contacts of a

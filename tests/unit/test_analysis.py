@@ -272,7 +272,7 @@ def test_summary_of_synthetic_record():
 
 
 def write_run(path, v0=-1.5, with_surface_attr=False, lattice=True):
-    """A small run.h5 in DESIGN section 6's layout (intruder series, scene, one snapshot)."""
+    """A small run.h5 in the run file's layout (docs/runfile.md) (intruder series, scene, one snapshot)."""
     t, pos, vel, fc, ff, *_ = synthetic_record(v0)
     scene = (
         'name = "unit_impact"\n[domain]\nsize = [0.06, 0.06, 0.12]\n'

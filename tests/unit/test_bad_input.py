@@ -1,4 +1,4 @@
-"""Bad input: every malformed scene or option gives its own message and exit code 2 (DESIGN section 6).
+"""Bad input: every malformed scene or option gives its own message and exit code 2 (docs/runfile.md, exit codes in README.md).
 
 Each case is written to tmp_path and run through ``dpib run`` in-process
 (``dpib_taichi.cli.main``): exit code 2, a message on stderr that names the key

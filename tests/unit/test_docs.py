@@ -48,9 +48,15 @@ def test_relative_links_resolve():
 
 
 def test_the_code_points_inside_the_repository():
+    """No module, test, benchmark or scene cites a document, issue or session a reader of the
+    repository cannot open."""
     bad = []
-    for p in sorted((ROOT / "dpib_taichi").rglob("*.py")):
+    files = [p for top in ("dpib_taichi", "tests", "benchmarks", "scenes")
+             for p in (ROOT / top).rglob("*") if p.suffix in (".py", ".toml", ".md", ".sh")]
+    for p in sorted(files):
+        if p == Path(__file__).resolve():
+            continue
         for i, line in enumerate(p.read_text().splitlines(), 1):
-            if re.search(r"\bDESIGN\b|DESIGN\.md|\bsession \d+|\bissue \d+", line):
+            if re.search(r"\bDESIGN\b|DESIGN\.md|\b[Ss]ession \d+|\b[Ii]ssues? \d+", line):
                 bad.append(f"{p.relative_to(ROOT)}:{i}: {line.strip()}")
     assert not bad, "\n".join(bad)

@@ -1,7 +1,7 @@
 """XDMF sidecar and LAMMPS dump of a run file (dpib_taichi.output.export).
 
 Reference: a synthetic run file written here with h5py in the run-file layout
-(DESIGN section 6): 3 snapshots of 7 beads, one with a fluid group of 2 x 3 x 4
+(docs/runfile.md): 3 snapshots of 7 beads, one with a fluid group of 2 x 3 x 4
 cells. The XDMF parses (xml.etree), has one temporal collection per phase and
 every DataItem's "file:/path" names a dataset of the run file whose shape and
 precision match its Dimensions; the LAMMPS dump reads back to the exact

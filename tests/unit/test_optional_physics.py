@@ -1,4 +1,4 @@
-"""Physics a scene omits is not allocated, compiled or stepped (DESIGN section 3).
+"""Physics a scene omits is not allocated, compiled or stepped (docs/numerics.md).
 
 Reference: the scene sections. No [fluid]: no grid, no f_ext, no exchange; no [intruder]: no
 Intruder, no bead-intruder history or reaction buffers, no IB coupler, no IB force fields on

@@ -151,7 +151,7 @@ def test_ib_drag_within_issue_bound():
     """Reference: Schiller-Naumann, C_D = (24/Re)(1 + 0.15 Re^0.687) = 1.538 at Re = 50; the
     fixed sphere of dpib_taichi.validation.ib_drag in an 8 D x 8 D x 12.8 D box, r_d = 0.5,
     8 D/U from uniform flow. No order is promised (the retraction is calibrated; the signed
-    error can change sign along D/h), so what is asserted is issue 4's criterion at its
+    error can change sign along D/h), so what is asserted is the sphere-drag criterion at its
     resolution, |C_D/C_SN - 1| < 10% at D/h = 5, and that the error at D/h = 5 is below the one
     at D/h = 4 (measured +12.9% at D/h 4, +8.9% at D/h 5).
 

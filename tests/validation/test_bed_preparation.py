@@ -1,12 +1,12 @@
 """Bed preparation: fill through an upflow, fluidize, defluidize, settle; save the bed.
 
-Reference (issue 3): the prepared bed ends at rest (rms bead speed below 1% of sqrt(g d)),
+Reference: the prepared bed ends at rest (rms bead speed below 1% of sqrt(g d)),
 flat to within one bead diameter (range of the per-column bed tops), with an interior solid
 fraction in [0.58, 0.64] (Xu et al. 2013 report about 0.62 for their fluidized-then-settled
 bed of 0.5 mm glass). The bed file is read back through `particles.from`.
 Scene: scenes/bed_small.toml (1,500 beads, 6 x 6 mm, 0.3 m/s then a ramp to zero).
 
-Minimum fluidization (issue 3, a bed of its own): tests/validation/test_minimum_fluidization.py
+Minimum fluidization (a bed of its own): tests/validation/test_minimum_fluidization.py
 (a file of its own so that the two long runs go to the two test workers).
 """
 import contextlib

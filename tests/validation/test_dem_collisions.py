@@ -1,4 +1,4 @@
-"""Binary collisions against the analytic linear spring-dashpot (DESIGN section 2).
+"""Binary collisions against the analytic linear spring-dashpot (docs/numerics.md).
 
 Reference: for the linear spring-dashpot with eta_n = 2 c_n sqrt(m_eff k_n),
 the normal restitution is exactly e_n and the contact lasts

@@ -89,7 +89,7 @@ def test_reordering_keeps_trajectories():
 
     Forces are gathered per bead in an order fixed by geometry and particle id,
     and history is stored by particle id, so the results are identical bit for
-    bit (we assert exact equality; the DESIGN requirement is round-off).
+    bit (we assert exact equality; the requirement is round-off).
     """
     rng = np.random.default_rng(7)
     pos, vel = lattice(4, 0.505e-3, [1.2e-3] * 3, rng, 0.05)

@@ -35,7 +35,7 @@ Measured on the 2-core CPU (f64), see MEASURED below. r_d = 0.5 was chosen at Re
 runs Re = 50 (38 s; in test_accuracy_quick.py, see below), an independent check; Re = 1 (also independent), Re = 10 (the calibration
 point) and the confinement study are marked slow (pytest -m slow).
 
-D/h = 10 (issue 4; slow, test_drag_dh10): the same box at twice the resolution, r_d = 0.5,
+D/h = 10 (slow, test_drag_dh10): the same box at twice the resolution, r_d = 0.5,
 within 5% after a measured confinement correction (see CONFINEMENT below). The set-up lives in
 dpib_taichi/validation/ib_drag.py, shared with benchmarks/ib_drag_accuracy.py (C_D against D/h = 4,
 5, 8, 10 and run time: benchmarks/results/ib_drag.md).
@@ -103,7 +103,7 @@ def test_confinement_re10():
 # `python -m benchmarks.accuracy --quick --cases ib_drag --no-f32`.
 
 
-# ---------------------------------------------------------------- D/h = 10 (issue 4, slow)
+# ---------------------------------------------------------------- D/h = 10 (slow)
 # The same box at twice the resolution: 80 x 80 x 112 cells (Re = 50: 80 x 80 x 128), r_d = 0.5,
 # t_end as above; within 5% of Schiller-Naumann after a confinement correction the test
 # measures itself.

@@ -2,7 +2,7 @@
 
 References:
 - rebound: the linear spring-dashpot's restitution coefficient is e_n by construction of eta_n
-  (DESIGN section 2; laws.py integrates it at second order in dt), so a sphere hitting a wall
+  (docs/numerics.md; laws.py integrates it at second order in dt), so a sphere hitting a wall
   head-on with no gravity leaves with e_n times its speed; tolerance 1% (the issue's).
 - Newton's third law: every bead-intruder force enters the bead with one sign and the
   intruder's sum with the other, so with no gravity and no walls the total momentum of the

@@ -1,4 +1,4 @@
-"""Minimum fluidization (issue 3), on a bed of its own: 0.5 mm glass in a box periodic in x and y
+"""Minimum fluidization, on a bed of its own: 0.5 mm glass in a box periodic in x and y
 (6.4 x 6.4 mm, 12.8 d; 4 x 4 cells), about 8.6 mm deep, prepared the same way, then the inflow
 ramps from 0 to 0.35 m/s. Reference: once fluidized, the pressure drop across the bed carries
 the beads' buoyant weight, dP - rho_g g L_z = sum V_p (rho_p - rho_g) g / A (momentum balance of

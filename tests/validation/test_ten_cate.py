@@ -1,4 +1,4 @@
-"""Validation of a free intruder in a liquid (issue 4): the settling sphere of ten Cate et al. 2002.
+"""Validation of a free intruder in a liquid: the settling sphere of ten Cate et al. 2002.
 
 Reference: A. ten Cate, J. H. Nieuwstad, J. J. Derksen, H. E. A. Van den Akker, "Particle imaging
 velocimetry experiments and lattice-Boltzmann simulations on a single sphere settling under

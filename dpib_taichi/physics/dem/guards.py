@@ -22,19 +22,21 @@ Diagnostics (diagnostics, read_sums). Kinetic, gravitational and elastic energy 
 momentum, summed with float atomics (their last bits depend on the thread count; they are
 written out, never fed back into the dynamics).
 
-Fields: overlap_limit, d_max (run-time values), max_overlap, flags, n_escaped, sums.
+Fields: overlap_limit, d_max (run-time values), max_overlap, flags, n_escaped, sums, leaving and
+n_leaving (the beads park_escaped is taking out).
 check_state reads x, v, w, pid, mass, box (and the intruder's x, v, w); writes flags.
 park_escaped reads x, radius, mass, pid, wall_on, per_on, box, d_max, own_start; writes x, v, w,
 vp, wp, f, t, mass, radius, inv_mass, inv_inertia, hist_n, hist_pid, hist_dt, pair_dt, wall_dt,
-wall_mask (and f_ext), n_escaped, rebuild.
+wall_mask (and f_ext), n_escaped, leaving, n_leaving, rebuild.
 diagnostics reads x, v, w, mass, radius, gravity, box, law, own_start, pair_j, pair_dt,
-wall_on, wall_dt; writes sums.
+wall_on, wall_dt, max_overlap, n_escaped; writes sums.
 """
 
 import numpy as np
 import taichi as ti
 
 BIG = 2 ** 31 - 1
+LEAVING_CAPACITY = 4096  # beads park_escaped takes out in parallel at one guard point
 
 # flag slots: the smallest offending particle id per guard, BIG when clear
 F_OVERFLOW, F_OVERLAP, F_NAN, F_ESCAPE, F_NEIGHBOURS, F_INTRUDER = 0, 1, 2, 3, 4, 5
@@ -64,69 +66,126 @@ class Guards:
         self.max_overlap = ti.field(float, ())
         self.flags = ti.field(ti.i32, N_FLAGS)
         self.n_escaped = ti.field(ti.i32, ())  # beads taken out through an open face (park_escaped)
+        self.leaving = ti.field(ti.i32, LEAVING_CAPACITY)  # the beads leaving now (park_escaped)
+        self.n_leaving = ti.field(ti.i32, ())
         self.sums = ti.field(float, 12)
 
     def clear_flags(self):
         for k in range(N_FLAGS):
             self.flags[k] = BIG
 
-    @ti.kernel
     def park_escaped(self):
         """Take out of the run the beads that left the box through a face without a wall (ejecta
         over an open top; never through a periodic axis, which has no faces): such a bead gets
         mass, radius, velocities and forces zero (no gravity, contacts, drag, voidage, energy or
         picture from it any more) and is parked on a lattice of pitch 2 d_max from 2 d_max above
-        the top, inside the box's x-y extent (far from every bead and wall), in pid order of
-        leaving (serial: deterministic). A bead outside through a wall face is left as it is
-        (the escape guard then stops the run).
-        Reads x, radius, mass, pid, wall_on, per_on, box, d_max, own_start; writes x, v, w, vp,
-        wp, f, t, mass, radius, inv_mass, inv_inertia, hist_n, hist_pid, hist_dt, pair_dt,
-        wall_dt, wall_mask (and f_ext), n_escaped, rebuild."""
+        the top, inside the box's x-y extent (far from every bead and wall), the k-th bead to
+        leave at the k-th site, k in memory order (deterministic). A bead outside through a wall
+        face is left as it is (the escape guard then stops the run).
+
+        In parallel: the leaving beads are found by all threads at once and listed (up to
+        LEAVING_CAPACITY at a time), the short list is put in memory order, and each is parked
+        by a thread of its own; the same sites and bits as a serial pass in memory order
+        (_park_serial, which also takes a longer list). One read of device memory (the count)."""
+        self._list_leaving()
+        if self.n_leaving[None] > LEAVING_CAPACITY:
+            self._park_serial()
+        else:
+            self._park_listed()
+
+    @ti.func
+    def _leaves(self, i, box) -> ti.i32:
+        """1 when bead i (not yet taken out) is outside the box through a face without a wall."""
+        xi = self.x[i]
+        out = -1
+        for a in ti.static(range(3)):
+            if xi[a] < 0.0:
+                out = 2 * a
+            elif xi[a] > box[a]:
+                out = 2 * a + 1
+        if ti.static(self.has_periodic):
+            if out >= 0 and out < 4 and self.per_on[out // 2]:
+                out = -1  # a periodic axis has no faces (kick_drift keeps x in [0, L))
+        return ti.select(out >= 0 and self.mass[i] > 0.0 and self.wall_on[ti.max(out, 0)] == 0, 1, 0)
+
+    @ti.func
+    def _park(self, i, k, box):
+        """Bead i, the k-th to leave, taken out and parked at the k-th site."""
+        s = 2.0 * self.d_max[None]
+        nx = ti.max(1, ti.cast((box[0] - 2.0 * s) / s, ti.i32))
+        ny = ti.max(1, ti.cast((box[1] - 2.0 * s) / s, ti.i32))
+        self.x[i] = ti.Vector([s + (k % nx) * s, s + ((k // nx) % ny) * s,
+                               box[2] + s * (1 + k // (nx * ny))])
+        z = ti.Vector([0.0, 0.0, 0.0])
+        self.v[i] = z
+        self.w[i] = z
+        self.vp[i] = z
+        self.wp[i] = z
+        self.f[i] = z
+        self.t[i] = z
+        self.mass[i] = 0.0
+        self.radius[i] = 0.0
+        self.inv_mass[i] = 0.0
+        self.inv_inertia[i] = 0.0
+        p = self.pid[i]
+        for u in range(self.hist_n[p]):  # its history gone from the slots and the lists
+            self.hist_pid[p, u] = -1
+            self.hist_dt[p, u] = z
+        self.hist_n[p] = 0
+        e0, e1 = self.own_entries(i)
+        for e in range(e0, e1):
+            self.pair_dt[e] = z
+        for wl in range(6):
+            self.wall_dt[i, wl] = z
+        self.wall_mask[i] = 0
+        if ti.static(self.has_ext):
+            self.f_ext[i] = z
+
+    @ti.kernel
+    def _list_leaving(self):
+        """leaving[0:n_leaving] = the memory indices of the leaving beads, in any order (as
+        many as fit; n_leaving counts them all). Reads x, mass, wall_on, per_on, box; writes
+        leaving, n_leaving."""
+        box = self.box[None]
+        self.n_leaving[None] = 0
+        for i in range(self.n[None]):
+            if self._leaves(i, box):
+                slot = ti.atomic_add(self.n_leaving[None], 1)
+                if slot < LEAVING_CAPACITY:
+                    self.leaving[slot] = i
+
+    @ti.kernel
+    def _park_listed(self):
+        """Sort leaving[0:n_leaving] into memory order (insertion sort: a short list), then park
+        each. Reads leaving, n_leaving, and what _park reads; writes what _park writes,
+        n_escaped, rebuild."""
+        m = self.n_leaving[None]
+        box = self.box[None]
+        base = self.n_escaped[None]
+        ti.loop_config(serialize=True)
+        for u in range(1, m):
+            key = self.leaving[u]
+            v = u - 1
+            while v >= 0 and self.leaving[v] > key:
+                self.leaving[v + 1] = self.leaving[v]
+                v -= 1
+            self.leaving[v + 1] = key
+        for u in range(m):
+            self._park(self.leaving[u], base + u, box)
+        self.n_escaped[None] = base + m
+        self.rebuild[None] = 1
+
+    @ti.kernel
+    def _park_serial(self):
+        """The serial pass in memory order (the reference of _park_listed, and its stand-in for
+        more than LEAVING_CAPACITY beads at once). Reads and writes as _park_listed."""
         box = self.box[None]
         ti.loop_config(serialize=True)
         for i in range(self.n[None]):
-            xi = self.x[i]
-            out = -1
-            for a in ti.static(range(3)):
-                if xi[a] < 0.0:
-                    out = 2 * a
-                elif xi[a] > box[a]:
-                    out = 2 * a + 1
-            if ti.static(self.has_periodic):
-                if out >= 0 and out < 4 and self.per_on[out // 2]:
-                    out = -1  # a periodic axis has no faces (kick_drift keeps x in [0, L))
-            if out >= 0 and self.mass[i] > 0.0 and self.wall_on[out] == 0:
+            if self._leaves(i, box):
                 k = self.n_escaped[None]
                 self.n_escaped[None] = k + 1
-                s = 2.0 * self.d_max[None]
-                nx = ti.max(1, ti.cast((box[0] - 2.0 * s) / s, ti.i32))
-                ny = ti.max(1, ti.cast((box[1] - 2.0 * s) / s, ti.i32))
-                self.x[i] = ti.Vector([s + (k % nx) * s, s + ((k // nx) % ny) * s,
-                                       box[2] + s * (1 + k // (nx * ny))])
-                z = ti.Vector([0.0, 0.0, 0.0])
-                self.v[i] = z
-                self.w[i] = z
-                self.vp[i] = z
-                self.wp[i] = z
-                self.f[i] = z
-                self.t[i] = z
-                self.mass[i] = 0.0
-                self.radius[i] = 0.0
-                self.inv_mass[i] = 0.0
-                self.inv_inertia[i] = 0.0
-                p = self.pid[i]
-                for u in range(self.hist_n[p]):  # its history gone from the slots and the lists
-                    self.hist_pid[p, u] = -1
-                    self.hist_dt[p, u] = z
-                self.hist_n[p] = 0
-                e0, e1 = self.own_entries(i)
-                for e in range(e0, e1):
-                    self.pair_dt[e] = z
-                for wl in range(6):
-                    self.wall_dt[i, wl] = z
-                self.wall_mask[i] = 0
-                if ti.static(self.has_ext):
-                    self.f_ext[i] = z
+                self._park(i, k, box)
         self.rebuild[None] = 1
 
     @ti.kernel
@@ -155,11 +214,15 @@ class Guards:
 
         sums: 0 translational KE, 1 rotational KE, 2 gravitational PE (-m g.x),
         3 elastic energy (normal + tangential springs, bead-bead and bead-wall),
-        4..6 linear momentum, 7 max speed.
-        Reads x, v, w, mass, radius, own_start, pair_j, pair_dt, wall_dt; writes sums.
+        4..6 linear momentum, 7 max speed; with them, so that one read brings every
+        diagnostic, 8 max_overlap and 9 n_escaped (a count, exact in a float below 2^24).
+        Reads x, v, w, mass, radius, own_start, pair_j, pair_dt, wall_dt, max_overlap,
+        n_escaped; writes sums.
         """
         for k in range(12):
             self.sums[k] = 0.0
+        self.sums[8] = self.max_overlap[None]
+        self.sums[9] = ti.cast(self.n_escaped[None], float)
         grav = self.gravity[None]
         box = self.box[None]
         k_n, k_t = self.law[0, 0], self.law[0, 1]
@@ -199,7 +262,8 @@ class Guards:
         self.diagnostics()
         s = self.sums.to_numpy()
         return dict(kinetic_translational=s[0], kinetic_rotational=s[1], kinetic_energy=s[0] + s[1],
-                    potential_gravity=s[2], elastic_energy=s[3], momentum=s[4:7].copy(), max_speed=s[7])
+                    potential_gravity=s[2], elastic_energy=s[3], momentum=s[4:7].copy(), max_speed=s[7],
+                    max_overlap=float(s[8]), escaped=int(s[9]))
 
     def read_flags(self) -> np.ndarray:
         return self.flags.to_numpy()
