@@ -146,6 +146,33 @@ def test_memory_order_does_not_change_the_bits(model):
         np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
 
 
+def test_scans_in_two_levels_give_the_same_bits(model, monkeypatch):
+    """The GPU's form of the exclusive scans (cell starts, list starts: blocks of blocks, here
+    of 4 and 4 so that every level has several blocks) on the CPU. Reference: the one-level
+    scan of the module's model; tolerance zero (integer sums: the same starts, lists and
+    forces), per pid over 40 steps of the dense cluster, and the same scan totals."""
+    from dpib_taichi import model as model_mod
+    from dpib_taichi.physics.dem import cells
+    m, sc = model
+    monkeypatch.setattr(cells, "SCAN_BLOCKS_CPU", (4, 4))
+    m2 = model_mod.build(sc)
+    assert m2.dem.scan_sizes == (4, 4) and m.dem.scan_sizes == (1024,)
+    m2.start()
+    runs = []
+    for mm in (m, m2):
+        _load(mm, np.arange(N))
+        for _ in range(40):
+            mm.step()
+        d = mm.dem
+        runs.append({k: _by_pid(d, k) for k in ("x", "v", "w", "f", "t")})
+        runs[-1]["own_start"] = d.own_start.to_numpy()[:N + 1]
+        nc = int(np.prod(d.grid[None].to_numpy()))
+        runs[-1]["cell_start"] = d.cell_start.to_numpy()[:nc + 1]
+    assert runs[0]["own_start"][N] > N  # the lists hold pairs: the scan summed something
+    for k in runs[0]:
+        np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
+
+
 def test_list_margin_does_not_change_the_bits(model):
     """The margin (adapted at each build, DEM.adapt_margin) sets how many pairs are listed and how
     soon the lists are outlived, never which pairs touch: the narrowest and the widest give the

@@ -117,3 +117,45 @@ def test_intruder_comes_to_rest_on_a_bed_and_its_weight_is_carried():
     f_c = m.body.state()["force_contact"]
     assert on.sum() >= 3
     np.testing.assert_allclose(f_c, reaction, rtol=0, atol=1e-12 * mI * g)
+
+
+def test_contact_sum_in_several_levels(monkeypatch):
+    """The GPU's form of the intruder's contact sum (blocks of blocks; here blocks of 4 and 4 on
+    125 beads: 32, then 8 partial sums, then one thread) on the CPU, in the cluster shot of the
+    test above. References: the direct sum over the beads in contact of their reactions c_f
+    (numpy, to 1e-13 of the summed magnitudes: the order differs) at every 50th step, and the
+    total momentum, constant to round-off as there."""
+    from dpib_taichi import model as model_mod
+    from dpib_taichi.physics.dem import forces
+    monkeypatch.setattr(forces, "REDUCE_BLOCKS_CPU", (4, 4))
+    rng = np.random.default_rng(3)
+    d = GLASS["diameter"]
+    grid = np.stack(np.meshgrid(*[np.arange(5)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    pos = 0.004 + grid * 1.02 * d + rng.uniform(-0.005, 0.005, grid.shape) * d
+    sc = _scene(domain=dict(size=[0.012, 0.012, 0.012], gravity=[0.0, 0.0, 0.0], walls=[]),
+                particles=dict(**GLASS, positions=pos.tolist()),
+                contact=dict(k_n=100.0, e_n=0.7, e_t=0.33, friction=0.3),
+                intruder=dict(diameter=0.002, density=7800.0, position=[0.005, 0.005, 0.009],
+                              velocity=[0.05, 0.05, -0.5]),
+                time=dict(end=0.01))
+    m = model_mod.build(sc)
+    m.start()
+    assert m.dem.reduce_blocks == (4, 4) and [f.shape[0] for f in m.dem.blk_f] == [32, 8]
+    mI = sc.derived["intruder_mass"]
+
+    def momentum():
+        return m.dem.read_sums()["momentum"] + mI * m.body.state()["velocity"]
+
+    p0 = momentum()
+    touching = 0
+    for _ in range(40):
+        _run(m, 50)
+        n = m.dem.n[None]
+        on = m.dem.c_on.to_numpy()[:n].astype(bool)
+        c_f = m.dem.c_f.to_numpy()[:n][on]
+        wall_free = m.body.state()["force_contact"]  # no walls: the beads' reactions only
+        np.testing.assert_allclose(wall_free, c_f.sum(axis=0), rtol=0,
+                                   atol=1e-13 * max(np.abs(c_f).sum(), 1e-300))
+        np.testing.assert_allclose(momentum(), p0, rtol=0, atol=1e-12 * mI * 0.5)
+        touching = max(touching, int(on.sum()))
+    assert touching >= 2  # sums of several reactions were checked

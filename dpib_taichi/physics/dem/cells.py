@@ -45,7 +45,28 @@ cell_list, cell_id, cell_rank.
 import numpy as np
 import taichi as ti
 
-SCAN_BLOCK = 1024  # entries per block of the exclusive scan
+# The exclusive scans (cell starts, list starts): block sums, each block on one thread, then the
+# block totals, then each block again. On the CPU one level of 1024 entries a block (two
+# threads gain nothing from more); on a GPU two levels of 64, so that 2.16 M entries are 33,750
+# threads of 64, the middle 528 totals, instead of 2,110 threads of 1,024 and a serial middle
+# of 2,110. Integer sums: every form gives the same result.
+SCAN_BLOCKS_CPU = (1024,)
+SCAN_BLOCKS_GPU = (64, 64)
+
+
+def scan_blocks() -> tuple:
+    """The block sizes of the exclusive scan on the current arch."""
+    cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+    return SCAN_BLOCKS_CPU if cpu else SCAN_BLOCKS_GPU
+
+
+def scan_scratch(m: int, sizes) -> tuple:
+    """The scratch fields of a scan of up to m entries: a field of block totals per level."""
+    out = []
+    for b in sizes:
+        m = (m + b - 1) // b
+        out.append(ti.field(ti.i32, m + 1))
+    return tuple(out)
 
 
 def hilbert_index(m, a, b):
@@ -112,7 +133,7 @@ class Cells:
         self.cell_list = ti.field(ti.i32, N)
         self.cell_count = ti.field(ti.i32, C)
         self.cell_start = ti.field(ti.i32, C + 1)
-        self.block_off = ti.field(ti.i32, (C + SCAN_BLOCK - 1) // SCAN_BLOCK + 1)
+        self.block_off = scan_scratch(C, self.scan_sizes)
         self.grid = ti.Vector.field(3, ti.i32, ())
         # cell (cx, cy, cz) -> index col_rank[cc . col_stride] * grid[fast] + cc[fast] (cell_order)
         self.col_stride = ti.Vector.field(3, ti.i32, ())
@@ -168,26 +189,53 @@ class Cells:
         return self.col_rank[cc.dot(self.col_stride[None])] * self.grid[None].dot(f) + cc.dot(f)
 
     @ti.func
-    def _exclusive_scan(self, count: ti.template(), start: ti.template(), block: ti.template(), m):
-        """start[c] = count[0] + ... + count[c - 1] for c <= m (start[m]: the total). Block sums of
-        SCAN_BLOCK entries in parallel, the block totals serially (few), then each block.
-        Reads count; writes block, start."""
-        nb = (m + SCAN_BLOCK - 1) // SCAN_BLOCK
-        for b in range(nb):
+    def _exclusive_scan(self, count: ti.template(), start: ti.template(), blocks: ti.template(), m):
+        """start[c] = count[0] + ... + count[c - 1] for c <= m (start[m]: the total), in blocks
+        of scan_sizes (scan_blocks): block totals in parallel, the totals of the last level
+        serially (few), then back down each level in parallel.
+        Reads count; writes blocks, start."""
+        sizes = ti.static(self.scan_sizes)
+        B1 = ti.static(sizes[0])
+        b1 = ti.static(blocks[0])
+        nb1 = (m + B1 - 1) // B1
+        for b in range(nb1):
             s = 0
-            for c in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, m)):
+            for c in range(b * B1, ti.min((b + 1) * B1, m)):
                 s += count[c]
-            block[b] = s
-        for _ in range(1):  # serial
-            acc = 0
-            for q in range(nb):
-                s = block[q]
-                block[q] = acc
-                acc += s
-            start[m] = acc
-        for b in range(nb):
-            s = block[b]
-            for c in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, m)):
+            b1[b] = s
+        if ti.static(len(sizes) == 1):
+            for _ in range(1):  # serial
+                acc = 0
+                for q in range(nb1):
+                    s = b1[q]
+                    b1[q] = acc
+                    acc += s
+                start[m] = acc
+        else:
+            B2 = ti.static(sizes[1])
+            b2 = ti.static(blocks[1])
+            nb2 = (nb1 + B2 - 1) // B2
+            for b in range(nb2):
+                s = 0
+                for q in range(b * B2, ti.min((b + 1) * B2, nb1)):
+                    s += b1[q]
+                b2[b] = s
+            for _ in range(1):  # serial
+                acc = 0
+                for q in range(nb2):
+                    s = b2[q]
+                    b2[q] = acc
+                    acc += s
+                start[m] = acc
+            for b in range(nb2):
+                s = b2[b]
+                for q in range(b * B2, ti.min((b + 1) * B2, nb1)):
+                    t = b1[q]
+                    b1[q] = s
+                    s += t
+        for b in range(nb1):
+            s = b1[b]
+            for c in range(b * B1, ti.min((b + 1) * B1, m)):
                 start[c] = s
                 s += count[c]
 

@@ -21,9 +21,10 @@ Intruder (only when the DEM is built with one; nothing is allocated or compiled 
 Each bead tests its distance to the intruder's centre in pass 1 and, in contact, keeps its own
 history int_dt (by memory index, permuted with the beads: a bead touches one intruder) and
 writes the reaction (-F, and the torque (R_I n) x (-F_t) about the intruder's centre) to
-c_f, c_t. intruder_contacts() sums those in fixed blocks of REDUCE_BLOCK memory indices and
-the blocks serially, so F_contact is a reduction in a fixed order (the same bits for any
-thread count), and adds the intruder-wall contacts.
+c_f, c_t. intruder_contacts() sums those in fixed blocks of memory indices, level by level
+(reduce_blocks: one level on the CPU, two on a GPU), and the last level serially, so F_contact
+is a reduction in a fixed order (the same bits for any thread count), and adds the
+intruder-wall contacts.
 
 Fields: wall_dt, wall_mask (bead-wall history by memory index; bit wl of wall_mask: wall_dt[i,
 wl] may be nonzero), gravity, wall_on, law, skin (run-time values); int_dt, c_on, c_f, c_t,
@@ -42,13 +43,20 @@ import taichi as ti
 from .guards import BIG, F_INTRUDER, F_OVERFLOW, F_OVERLAP, I_OVERLAP
 from .laws import damping_coefficients, spring_dashpot
 
-REDUCE_BLOCK = 1024  # beads per block of the intruder's contact sum
+# The intruder's contact sum: the beads' reactions in blocks of consecutive memory indices, each
+# block by one thread, the block sums again in blocks, ..., the last level's sums by one thread:
+# a fixed order, the same bits for any thread count. On the CPU one level of 1024 (two threads
+# gain nothing from more); on a GPU two levels of 64, so that 2.16 M beads are 33,750 threads
+# of 64 additions, then 528, then one thread of 528, instead of 2,110 threads of 1,024 and one
+# of 2,110.
+REDUCE_BLOCKS_CPU = (1024,)
+REDUCE_BLOCKS_GPU = (64, 64)
 
 
 class Forces:
     """The force kernels of the DEM (a part of :class:`~.solver.DEM`)."""
 
-    def _alloc_forces(self, N, body):
+    def _alloc_forces(self, N, body, reduce_blocks=None):
         v3 = lambda shape: ti.Vector.field(3, float, shape)  # noqa: E731
         self.wall_dt = v3((N, 6))  # bead-wall history, by memory index (permuted with the beads)
         self.wall_mask = ti.field(ti.i32, N)  # bit wl: wall_dt[i, wl] may be nonzero
@@ -61,8 +69,16 @@ class Forces:
             self.int_dt = v3(N)  # bead-intruder tangential displacement, by memory index
             self.c_on = ti.field(ti.i32, N)  # bead i touches the intruder (memory index)
             self.c_f, self.c_t = v3(N), v3(N)  # its force and torque on the intruder
-            nb = (N + REDUCE_BLOCK - 1) // REDUCE_BLOCK
-            self.blk_f, self.blk_t = v3(nb), v3(nb)
+            if reduce_blocks is None:
+                cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+                reduce_blocks = REDUCE_BLOCKS_CPU if cpu else REDUCE_BLOCKS_GPU
+            self.reduce_blocks = tuple(int(b) for b in reduce_blocks)
+            self.blk_f, self.blk_t = [], []  # the partial sums of each level
+            m = N
+            for b in self.reduce_blocks:
+                m = (m + b - 1) // b
+                self.blk_f.append(v3(m))
+                self.blk_t.append(v3(m))
             self.int_wall_dt = v3(6)
             self.int_overlap = ti.field(float, ())  # largest intruder overlap / smaller diameter
 
@@ -277,28 +293,38 @@ class Forces:
 
     @ti.kernel
     def intruder_contacts(self, dt: float):
-        """F_contact, T_contact on the intruder: the bead reactions summed in fixed blocks of
-        REDUCE_BLOCK memory indices, the block sums serially, plus the intruder-wall contacts.
+        """F_contact, T_contact on the intruder: the bead reactions summed level by level in
+        blocks of reduce_blocks (consecutive memory indices, then consecutive blocks), the last
+        level's sums on one thread, plus the intruder-wall contacts.
         Reads c_on, c_f, c_t, body x, v, w, vp, wp, int_wall_dt, box, walls;
         writes blk_f, blk_t, int_wall_dt, body.f_contact, body.t_contact, int_overlap, flags."""
-        n = self.n[None]
-        nb = (n + REDUCE_BLOCK - 1) // REDUCE_BLOCK
-        for b in range(nb):
-            sf = ti.Vector([0.0, 0.0, 0.0])
-            st = ti.Vector([0.0, 0.0, 0.0])
-            for i in range(b * REDUCE_BLOCK, ti.min((b + 1) * REDUCE_BLOCK, n)):
-                if self.c_on[i]:
-                    sf += self.c_f[i]
-                    st += self.c_t[i]
-            self.blk_f[b] = sf
-            self.blk_t[b] = st
+        m = self.n[None]
+        for lev in ti.static(range(len(self.reduce_blocks))):
+            size = ti.static(self.reduce_blocks[lev])
+            out_f, out_t = ti.static(self.blk_f[lev], self.blk_t[lev])
+            nb = (m + size - 1) // size
+            for b in range(nb):
+                sf = ti.Vector([0.0, 0.0, 0.0])
+                st = ti.Vector([0.0, 0.0, 0.0])
+                for i in range(b * size, ti.min((b + 1) * size, m)):
+                    if ti.static(lev == 0):
+                        if self.c_on[i]:
+                            sf += self.c_f[i]
+                            st += self.c_t[i]
+                    else:
+                        sf += self.blk_f[lev - 1][i]
+                        st += self.blk_t[lev - 1][i]
+                out_f[b] = sf
+                out_t[b] = st
+            m = nb
+        last_f, last_t = ti.static(self.blk_f[-1], self.blk_t[-1])
         for _ in range(1):  # serial
             B = self.body
             sf = ti.Vector([0.0, 0.0, 0.0])
             st = ti.Vector([0.0, 0.0, 0.0])
-            for b in range(nb):
-                sf += self.blk_f[b]
-                st += self.blk_t[b]
+            for b in range(m):
+                sf += last_f[b]
+                st += last_t[b]
             X, R = B.x[None], B.radius_f[None]
             box = self.box[None]
             skin = self.skin[None]

@@ -38,7 +38,7 @@ writes hist_n, hist_pid, hist_dt, flags.
 
 import taichi as ti
 
-from .cells import SCAN_BLOCK
+from .cells import scan_scratch
 from .constants import LIST_MARGIN, LIST_MARGIN_MIN, MARGIN_LONG, MARGIN_SHORT, MARGIN_STEP, PAIRS_PER_BEAD
 from .guards import F_NEIGHBOURS, F_OVERFLOW
 
@@ -70,7 +70,7 @@ class NeighbourLists:
         self.rev_n = ti.field(ti.i32, N)
         self.rev_fill = ti.field(ti.i32, N)
         self.rev_start = ti.field(ti.i32, N + 1)
-        self.bead_block = ti.field(ti.i32, (N + SCAN_BLOCK - 1) // SCAN_BLOCK + 1)  # scan scratch
+        self.bead_block = scan_scratch(N, self.scan_sizes)  # scan scratch
         self.rev = ti.field(ti.i32, P)
         self.inbox = ti.Vector.field(6, float, P)  # (force, torque) on the partner
         self.inbox_stamp = ti.field(ti.i32, P)

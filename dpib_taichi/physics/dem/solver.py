@@ -26,7 +26,7 @@ compiled instance serves any scene that fits its capacities.
 
 import taichi as ti
 
-from .cells import Cells
+from .cells import Cells, scan_blocks
 from .constants import FACES, NEIGHBOURS, SKIN, cell_reach
 from .forces import Forces
 from .guards import Guards
@@ -45,21 +45,24 @@ class DEM(BeadState, Cells, NeighbourLists, Forces, Integration, Guards):
     body: a physics.intruder.Intruder in contact with the beads and walls (None: no intruder,
     no intruder fields or code).
     periodic: compile the periodic side boundaries (configure() names the axes).
+    reduce_blocks: the block sizes of the intruder's contact sum, level by level (None: the
+    arch's, forces.REDUCE_BLOCKS_CPU or _GPU).
     """
 
     def __init__(self, capacity: int, cell_capacity: int, slots: int = 16, ext_force: bool = False,
-                 neighbours: int = NEIGHBOURS, body=None, periodic: bool = False):
+                 neighbours: int = NEIGHBOURS, body=None, periodic: bool = False, reduce_blocks=None):
         N, C, S, NB = int(capacity), int(cell_capacity), int(slots), int(neighbours)
         self.capacity, self.cell_capacity, self.slots, self.max_neighbours = N, C, S, NB
         self.has_ext = bool(ext_force)
         self.body = body
         self.has_body = body is not None
         self.has_periodic = bool(periodic)
+        self.scan_sizes = scan_blocks()
         if self.has_periodic and self.has_body:
             raise ValueError("periodic side boundaries with an intruder are not supported")
         self._alloc_state(N)
         self._alloc_lists(N, S, NB)
-        self._alloc_forces(N, body)
+        self._alloc_forces(N, body, reduce_blocks)
         self._alloc_cells(N, C)
         self._alloc_integration()
         self._alloc_guards()
