@@ -268,8 +268,9 @@ class IBCoupler:
     Uhlmann's single direct forcing); retraction r_d: markers on the sphere of radius
     D/2 - r_d h (0 <= r_d < D/(2h)); internal: "grid" (Kempe and Froehlich 2012: the
     internal-fluid term from the grid velocities inside the sphere) or "rigid" (the rigid-body
-    approximation; module docstring). The gas density and gravity are read from the flow solver
-    at every step (a cached coupler follows a scene's new rho, g).
+    approximation; module docstring); integrate_by_column: the support box's integrals a
+    thread per column of faces (None: on a GPU; serial on the CPU). The gas density and gravity
+    are read from the flow solver at every step (a cached coupler follows a scene's new rho, g).
     Fields (allocated once): r_l (marker offsets X_l - X_c, m), u_l (interpolated gas velocity,
     m/s), F_l (marker force densities, N/m^3), and 0-d sums force_ib, torque_ib (the reaction
     -sum F_l dV_l, N, and its torque, N m), v_prev, w_prev (body velocity at the last step;
@@ -279,7 +280,7 @@ class IBCoupler:
     """
 
     def __init__(self, grid, flow, body, rho_f=None, n_md: int = 1, retraction: float = 0.0,
-                 internal: str = DEFAULT_INTERNAL):
+                 internal: str = DEFAULT_INTERNAL, integrate_by_column=None):
         if not getattr(grid, "has_ib", False):
             raise ValueError("IBCoupler needs a Grid built with ib=True (it writes f_ib_*)")
         if flow.grid is not grid:
@@ -319,6 +320,15 @@ class IBCoupler:
         reach = [self.alpha_radius + 0.5 * self.alpha_width + 0.5 * x for x in self.h]
         self._reach = tuple(reach)
         self._box = tuple(int(math.floor(2.0 * reach[d] / self.h[d])) + 2 for d in range(3))
+        # the support box's integrals (_integrate): serial on the CPU; on a GPU a thread per
+        # column of faces (box_x x box_y columns of box_z faces, per component), the column
+        # sums then added in a fixed order
+        cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self.integrate_by_column = not cpu if integrate_by_column is None else bool(integrate_by_column)
+        if self.integrate_by_column:
+            cols = self._box[0] * self._box[1]
+            self._col_p = ti.field(float, (3, cols))
+            self._col_l = ti.Vector.field(3, float, (3, cols))
         N = self.n_markers
         self.r_l = ti.Vector.field(3, float, N)
         self.u_l = ti.Vector.field(3, float, N)
@@ -476,45 +486,83 @@ class IBCoupler:
             a = acc * ti.static(1.0 / SUB ** 3)
         return a
 
+    @ti.func
+    def _integrand(self, q: ti.template(), c: ti.template(), unit: ti.template(), I, X):
+        """(alpha_f, alpha_f q_f V_c, (x_f - X_c) x its e_c) for face I of component c, zeros
+        for a face outside the face grid (q = 1 with unit); the caller adds the two sums only
+        where alpha_f > 0."""
+        ok = True
+        for d in ti.static(range(3)):
+            if I[d] < 0 or I[d] > ti.static(self._nodes[c][d] - 1):
+                ok = False
+        al = 0.0
+        val = 0.0
+        lv = ti.Vector([0.0, 0.0, 0.0])
+        if ok:
+            rel = ti.Vector([0.0, 0.0, 0.0])
+            for d in ti.static(range(3)):
+                o = ti.static(0.0 if d == c else 0.5)
+                rel[d] = (ti.cast(I[d], float) + o) * ti.static(self.h[d]) - X[d]
+            al = self._alpha(rel)
+            if al > 0.0:
+                qf = 1.0
+                if ti.static(not unit):
+                    qf = q[I]
+                val = al * qf * ti.static(self.cell_volume)
+                lv = rel.cross(ti.Vector.unit(3, c, float) * val)
+        return al, val, lv
+
+    @ti.func
+    def _box_origin(self, c: ti.template(), X):
+        """The first face (index) of component c's support box about X."""
+        i0 = ti.Vector([0, 0, 0])
+        for d in ti.static(range(3)):
+            o = ti.static(0.0 if d == c else 0.5)
+            i0[d] = ti.cast(ti.floor((X[d] - ti.static(self._reach[d])) * ti.static(self.inv_h[d]) - o), ti.i32)
+        return i0
+
     @ti.kernel
     def _integrate(self, u: ti.template(), v: ti.template(), w: ti.template(),
                    unit: ti.template(), P: ti.template(), L: ti.template()):
         """P = sum_f alpha_f q_f V_c e_c (int_Vp u dV) and L = sum_f alpha_f (x_f - X_c) x
         q_f e_c V_c (int_Vp r x u dV) over the faces of the support box about X_c (faces
         outside the box grid are skipped), q the face component of (u, v, w), or 1 with
-        unit=True (then P holds sum_f alpha_f V_c per component). Serial (deterministic).
-        Reads body.x, u, v, w; writes P, L (0-d vector fields)."""
+        unit=True (then P holds sum_f alpha_f V_c per component). In a fixed order: serially
+        face by face, or (integrate_by_column) a thread per column of faces, the columns then
+        in order. Reads body.x, u, v, w; writes P, L (0-d vector fields) (and _col_p, _col_l)."""
         X = self.body.x[None]
         Ps = ti.Vector([0.0, 0.0, 0.0])
         Ls = ti.Vector([0.0, 0.0, 0.0])
-        for c in ti.static(range(3)):
-            q = ti.static((u, v, w)[c])
-            i0 = ti.Vector([0, 0, 0])
-            for d in ti.static(range(3)):
-                o = ti.static(0.0 if d == c else 0.5)
-                i0[d] = ti.cast(ti.floor((X[d] - ti.static(self._reach[d]))
-                                         * ti.static(self.inv_h[d]) - o), ti.i32)
-            ti.loop_config(serialize=True)
-            for a, b, e in ti.ndrange(ti.static(self._box[0]), ti.static(self._box[1]),
-                                      ti.static(self._box[2])):
-                I = i0 + ti.Vector([a, b, e])
-                ok = True
-                for d in ti.static(range(3)):
-                    if I[d] < 0 or I[d] > ti.static(self._nodes[c][d] - 1):
-                        ok = False
-                if ok:
-                    rel = ti.Vector([0.0, 0.0, 0.0])
-                    for d in ti.static(range(3)):
-                        o = ti.static(0.0 if d == c else 0.5)
-                        rel[d] = (ti.cast(I[d], float) + o) * ti.static(self.h[d]) - X[d]
-                    al = self._alpha(rel)
+        nb0, nb1, nb2 = ti.static(self._box[0], self._box[1], self._box[2])
+        if ti.static(not self.integrate_by_column):
+            for c in ti.static(range(3)):
+                q = ti.static((u, v, w)[c])
+                i0 = self._box_origin(c, X)
+                ti.loop_config(serialize=True)
+                for a, b, e in ti.ndrange(nb0, nb1, nb2):
+                    al, val, lv = self._integrand(q, c, unit, i0 + ti.Vector([a, b, e]), X)
                     if al > 0.0:
-                        qf = 1.0
-                        if ti.static(not unit):
-                            qf = q[I]
-                        val = al * qf * ti.static(self.cell_volume)
                         Ps[c] += val
-                        Ls += rel.cross(ti.Vector.unit(3, c, float) * val)
+                        Ls += lv
+        else:
+            for c in ti.static(range(3)):
+                q = ti.static((u, v, w)[c])
+                for col in range(nb0 * nb1):
+                    i0 = self._box_origin(c, X)
+                    sp = 0.0
+                    sl = ti.Vector([0.0, 0.0, 0.0])
+                    for e in range(nb2):
+                        al, val, lv = self._integrand(q, c, unit, i0 + ti.Vector([col // nb1, col % nb1, e]), X)
+                        if al > 0.0:
+                            sp += val
+                            sl += lv
+                    self._col_p[c, col] = sp
+                    self._col_l[c, col] = sl
+            for _ in range(1):  # serial, in a fixed order
+                for c in ti.static(range(3)):
+                    for col in range(nb0 * nb1):
+                        Ps[c] += self._col_p[c, col]
+                        Ls += self._col_l[c, col]
         P[None] = Ps
         L[None] = Ls
 
@@ -607,17 +655,12 @@ class IBCoupler:
         return out
 
     def restore(self, st: dict):
-        """Inverse of :meth:`checkpoint`. A state without u_int_prev/l_int_prev (written before
-        they existed) re-primes them from the gas at the next step."""
-        for k in ("v_prev", "w_prev"):
+        """Inverse of :meth:`checkpoint`."""
+        for k in self.HISTORY:
             getattr(self, k).from_numpy(np.asarray(st[k], dtype=float))
         p = int(st["primed"])
         self._rigid_primed = p >= 1
-        self._grid_primed = False
-        if p >= 2 and all(k in st for k in ("u_int_prev", "l_int_prev")):
-            for k in ("u_int_prev", "l_int_prev"):
-                getattr(self, k).from_numpy(np.asarray(st[k], dtype=float))
-            self._grid_primed = True
+        self._grid_primed = p >= 2
 
     # ------------------------------------------------------------ host helpers (tests, output)
     def marker_positions(self) -> np.ndarray:

@@ -253,6 +253,32 @@ def test_internal_integral_uniform_and_rotation(ib):
     assert np.abs(P).max() < 1e-3 * Vp * R * np.abs(Om).max()
 
 
+def test_internal_integrals_by_column_equal_the_serial_sum(ib):
+    """The GPU's form of the support box's integrals (a thread per column of faces, the columns
+    then in order) on the CPU. Reference: the serial sum face by face of the module's coupler;
+    tolerance 1e-13 of the summed magnitudes (the same terms, added in another order), for
+    the volume (q = 1) and for a random gas field, at sphere centres off the nodes."""
+    body = ib.body
+    by_col = IBCoupler(ib.grid, ib.flow, body, RHO, n_md=2, retraction=RD, internal="rigid",
+                       integrate_by_column=True)
+    assert by_col.integrate_by_column and not ib.integrate_by_column
+    rng = np.random.default_rng(11)
+    for c, f in enumerate((ib.grid.u, ib.grid.v, ib.grid.w)):
+        f.from_numpy(rng.standard_normal(f.shape))
+    try:
+        for _ in range(3):
+            body.set_state(np.asarray(CENTRE) + rng.uniform(-H, H, 3), (0.0, 0.0, -0.05))
+            for which in ("ones", "u"):
+                P, L = ib.internal_integral(which)
+                Pc, Lc = by_col.internal_integral(which)
+                scale = body.volume * (1.0 if which == "ones" else 4.0)
+                np.testing.assert_allclose(Pc, P, rtol=0, atol=1e-13 * scale)
+                np.testing.assert_allclose(Lc, L, rtol=0, atol=1e-13 * scale * D)
+                assert np.abs(P).max() > 0.0
+    finally:
+        body.set_state(CENTRE, (0.0, 0.0, -0.05))
+
+
 def test_grid_internal_step_and_history(ib):
     flow, body = ib.flow, ib.body
     dt = 1e-3
@@ -285,12 +311,10 @@ def test_grid_internal_step_and_history(ib):
                                    rtol=1e-12)
         np.testing.assert_allclose(T - t_ib, RHO * (L2 - hist["l_int_prev"]) / dt, rtol=1e-12,
                                    atol=1e-12 * np.abs(T).max())
-        # restore: the history comes back; a state without the integrals re-primes from the gas
+        # restore: the history comes back
         ib.restore(hist)
         np.testing.assert_array_equal(ib.u_int_prev[None].to_numpy(), P1)
         assert ib.checkpoint()["primed"] == 2
-        ib.restore({k: v for k, v in hist.items() if k not in ("u_int_prev", "l_int_prev")})
-        assert ib.checkpoint()["primed"] == 1
     finally:
         ib.internal = "rigid"
 
