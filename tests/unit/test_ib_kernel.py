@@ -255,13 +255,15 @@ def test_internal_integral_uniform_and_rotation(ib):
 
 def test_internal_integrals_by_column_equal_the_serial_sum(ib):
     """The GPU's form of the support box's integrals (a thread per column of faces, the columns
-    then in order) on the CPU. Reference: the serial sum face by face of the module's coupler;
-    tolerance 1e-13 of the summed magnitudes (the same terms, added in another order), for
-    the volume (q = 1) and for a random gas field, at sphere centres off the nodes."""
+    then in order) against the CPU's serial sum face by face, whichever arch this runs on (the
+    module's coupler has its arch's form, the other is built here). Tolerance 1e-13 of the
+    summed magnitudes (the same terms, added in another order), for the volume (q = 1) and for
+    a random gas field, at sphere centres off the nodes."""
     body = ib.body
-    by_col = IBCoupler(ib.grid, ib.flow, body, RHO, n_md=2, retraction=RD, internal="rigid",
-                       integrate_by_column=True)
-    assert by_col.integrate_by_column and not ib.integrate_by_column
+    other = IBCoupler(ib.grid, ib.flow, body, RHO, n_md=2, retraction=RD, internal="rigid",
+                      integrate_by_column=not ib.integrate_by_column)
+    serial, by_col = (other, ib) if ib.integrate_by_column else (ib, other)
+    assert by_col.integrate_by_column and not serial.integrate_by_column
     rng = np.random.default_rng(11)
     for c, f in enumerate((ib.grid.u, ib.grid.v, ib.grid.w)):
         f.from_numpy(rng.standard_normal(f.shape))
@@ -269,7 +271,7 @@ def test_internal_integrals_by_column_equal_the_serial_sum(ib):
         for _ in range(3):
             body.set_state(np.asarray(CENTRE) + rng.uniform(-H, H, 3), (0.0, 0.0, -0.05))
             for which in ("ones", "u"):
-                P, L = ib.internal_integral(which)
+                P, L = serial.internal_integral(which)
                 Pc, Lc = by_col.internal_integral(which)
                 scale = body.volume * (1.0 if which == "ones" else 4.0)
                 np.testing.assert_allclose(Pc, P, rtol=0, atol=1e-13 * scale)

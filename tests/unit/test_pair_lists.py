@@ -147,16 +147,18 @@ def test_memory_order_does_not_change_the_bits(model):
 
 
 def test_scans_in_two_levels_give_the_same_bits(model, monkeypatch):
-    """The GPU's form of the exclusive scans (cell starts, list starts: blocks of blocks, here
-    of 4 and 4 so that every level has several blocks) on the CPU. Reference: the one-level
-    scan of the module's model; tolerance zero (integer sums: the same starts, lists and
-    forces), per pid over 40 steps of the dense cluster, and the same scan totals."""
+    """The exclusive scans (cell starts, list starts) in two levels of blocks, here of 4 and 4
+    so that every level has several blocks (the GPU's form, on any arch). Reference: the
+    module's model with its arch's scan (one level of 1024 on the CPU); tolerance zero
+    (integer sums: the same starts, lists and forces), per pid over 40 steps of the dense
+    cluster."""
     from dpib_taichi import model as model_mod
     from dpib_taichi.physics.dem import cells
     m, sc = model
     monkeypatch.setattr(cells, "SCAN_BLOCKS_CPU", (4, 4))
+    monkeypatch.setattr(cells, "SCAN_BLOCKS_GPU", (4, 4))
     m2 = model_mod.build(sc)
-    assert m2.dem.scan_sizes == (4, 4) and m.dem.scan_sizes == (1024,)
+    assert m2.dem.scan_sizes == (4, 4) != m.dem.scan_sizes
     m2.start()
     runs = []
     for mm in (m, m2):

@@ -120,14 +120,15 @@ def test_intruder_comes_to_rest_on_a_bed_and_its_weight_is_carried():
 
 
 def test_contact_sum_in_several_levels(monkeypatch):
-    """The GPU's form of the intruder's contact sum (blocks of blocks; here blocks of 4 and 4 on
-    125 beads: 32, then 8 partial sums, then one thread) on the CPU, in the cluster shot of the
-    test above. References: the direct sum over the beads in contact of their reactions c_f
+    """The intruder's contact sum in levels of blocks (the GPU's form, on any arch; here blocks
+    of 4 and 4 on 125 beads: 32, then 8 partial sums, then one thread), in the cluster shot of
+    the test above. References: the direct sum over the beads in contact of their reactions c_f
     (numpy, to 1e-13 of the summed magnitudes: the order differs) at every 50th step, and the
     total momentum, constant to round-off as there."""
     from dpib_taichi import model as model_mod
     from dpib_taichi.physics.dem import forces
     monkeypatch.setattr(forces, "REDUCE_BLOCKS_CPU", (4, 4))
+    monkeypatch.setattr(forces, "REDUCE_BLOCKS_GPU", (4, 4))
     rng = np.random.default_rng(3)
     d = GLASS["diameter"]
     grid = np.stack(np.meshgrid(*[np.arange(5)] * 3, indexing="ij"), -1).reshape(-1, 3)
