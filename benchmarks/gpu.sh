@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # GPU checks on any CUDA machine, from a clean checkout: the DEM throughput benchmark with
-# --arch cuda at 32,768 and 2.16 million beads, and the CUDA counterparts of the CPU physics tests.
+# --arch cuda at 32,768 and 2.16 million beads, the kernel profile and compile times of a coupled
+# impact step in f64 and f32, and the CUDA counterparts of the CPU physics tests.
 #
 #   bash benchmarks/gpu.sh [OUT_DIR]
 #
@@ -23,10 +24,13 @@
 #              benchmarks/.cache has no bed yet (default 8000), STEPS its timed steps (default 2000)
 #   BEADS_BIG  beads of the big bed (default 2160000), BIG_RELAX its relaxation steps (default
 #              4000), BIG_STEPS its timed steps (default 500)
+#   PROFILE_BEADS, PROFILE_STEPS  the coupled step profiled (default 47000 beads, 200 steps)
 #   GPU_TESTS  the test files run with DPIB_TEST_ARCH=GPU_ARCH (default: the list below)
 #
 # Stages, in order (cap in seconds, applied only with BUDGET_S): install 120 (only with WHEELS),
-# smoke 60 (Taichi on the GPU), bench 120 (BEADS, 2 timed runs), tests 300 (GPU_TESTS: pytest,
+# smoke 60 (Taichi on the GPU), bench 120 (BEADS, 2 timed runs), profile 240 and profile32 240
+# (benchmarks/kernel_profile.py in f64 and f32: cold and warm compile, Taichi's kernel profiler
+# table), tests 300 (GPU_TESTS: pytest,
 # -n 4 when pytest-xdist is there, -v so that a run stopped early still lists what passed),
 # bigbed 300 (the BEADS_BIG lattice bed relaxed on the GPU, saved to benchmarks/.cache whole or
 # not at all, so that a rerun finds it), bigbench 600 (one timed run from that bed).
@@ -34,7 +38,8 @@
 #
 # A dry run on a machine without a GPU (checks this script, not the GPU):
 #   GPU_ARCH=cpu BEADS=4096 RELAX=500 STEPS=100 BEADS_BIG=20000 BIG_RELAX=200 BIG_STEPS=50 \
-#     GPU_TESTS=tests/unit/test_ib_kernel.py bash benchmarks/gpu.sh /tmp/gpu_dry
+#     PROFILE_BEADS=3000 PROFILE_STEPS=20 GPU_TESTS=tests/unit/test_ib_kernel.py \
+#     bash benchmarks/gpu.sh /tmp/gpu_dry
 set -u
 cd "$(dirname "$0")/.."
 OUT_DIR="${1:-${GPU_OUT:-benchmarks/results/gpu}}"
@@ -52,10 +57,12 @@ STEPS="${STEPS:-2000}"
 BEADS_BIG="${BEADS_BIG:-2160000}"
 BIG_RELAX="${BIG_RELAX:-4000}"
 BIG_STEPS="${BIG_STEPS:-500}"
+PROFILE_BEADS="${PROFILE_BEADS:-47000}"
+PROFILE_STEPS="${PROFILE_STEPS:-200}"
 GPU_TESTS="${GPU_TESTS:-tests/validation/test_dem_collisions.py tests/validation/test_dem_conservation.py
   tests/unit/test_pair_lists.py tests/unit/test_tangent_plane.py tests/validation/test_exchange.py
   tests/validation/test_coupled_momentum.py tests/validation/test_poisson.py tests/validation/test_flow.py
-  tests/validation/test_intruder_contact.py tests/unit/test_ib_kernel.py}"
+  tests/validation/test_intruder_contact.py tests/unit/test_ib_kernel.py tests/stability/test_escape.py}"
 LOG="$OUT_DIR/gpu.log"
 TLOG="$OUT_DIR/gpu_tests.log"
 SUMMARY="$OUT_DIR/gpu_summary.md"
@@ -71,6 +78,7 @@ left() { echo $(( BUDGET_S - ($(date +%s) - T0) )); }
 finish() {
   { echo; echo "Used $(( $(date +%s) - T0 )) s, rc $RC."; echo
     [ -f "$OUT_DIR/dem_throughput.md" ] && { cat "$OUT_DIR/dem_throughput.md"; echo; }
+    [ -f "$OUT_DIR/kernel_profile.md" ] && { cat "$OUT_DIR/kernel_profile.md"; echo; }
     echo '## tests'; echo
     if [ -s "$TLOG" ]; then
       echo "$(grep -c ' PASSED' "$TLOG") passed, $(grep -c ' FAILED' "$TLOG") failed, $(grep -c ' ERROR' "$TLOG") errors (gpu_tests.log)"
@@ -134,6 +142,12 @@ print('taichi', ti.__version__, 'numpy', numpy.__version__, 'on', backend.init('
 # the DEM benchmark: our code only (LAMMPS is a CPU code), the fastest of 2 runs, cold compile measured
 stage bench 120 "$PY" -m benchmarks.dem_throughput --arch "$ARCH" --beads "$BEADS" --relax "$RELAX" \
   --steps "$STEPS" --repeat 2 --split-steps 20 --no-lammps --out "$OUT_DIR"
+
+# compile times and the kernels of a coupled impact step, f64 and f32
+stage profile 240 "$PY" -m benchmarks.kernel_profile --arch "$ARCH" --beads "$PROFILE_BEADS" \
+  --steps "$PROFILE_STEPS" --out "$OUT_DIR"
+stage profile32 240 "$PY" -m benchmarks.kernel_profile --arch "$ARCH" --beads "$PROFILE_BEADS" \
+  --steps "$PROFILE_STEPS" --precision f32 --out "$OUT_DIR"
 
 # the CPU tests' counterparts on the GPU (tests/conftest.py initialises DPIB_TEST_ARCH)
 XDIST=()
