@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .physics.dem.layout import dem_capacities
 from .physics.dem.solver import DEM
 from .scene.load import Scene
 
@@ -201,9 +202,7 @@ def build(scene: Scene, reuse: bool = False) -> Model:
     d = scene.derived
     n = d["n_beads"]
     slots = scene.data["contact"]["slots"]
-    # a cell grid much finer than the bead count only costs binning time (sparse scenes: a
-    # falling bead in a tall box); configure() coarsens the grid to this capacity
-    cells = min(int(np.prod(d["cells"])), max(4096, 8 * n))
+    capacity, cells = dem_capacities(n, d["cells"])  # the sizes the memory estimate counts
     fluid = scene.has("fluid")
     intruder = scene.has("intruder")
     periodic = bool(scene.data["domain"]["periodic"])
@@ -214,8 +213,7 @@ def build(scene: Scene, reuse: bool = False) -> Model:
             dem = _cache[key] = DEM(key[0], key[1], slots, ext_force=fluid, body=_new_body(scene),
                                     periodic=periodic)
     else:
-        dem = DEM(max(n, 1), cells, slots, ext_force=fluid, body=_new_body(scene),  # a field needs >= 1 entry
-                  periodic=periodic)
+        dem = DEM(capacity, cells, slots, ext_force=fluid, body=_new_body(scene), periodic=periodic)
     gas = ib = None
     if fluid:
         gas = _build_gas(scene, dem, reuse)

@@ -106,7 +106,9 @@ import math
 
 import taichi as ti
 
+from ..physics.layout import allocate
 from .drag_laws import drag_coefficient
+from .layout import exchange_fields
 
 CELLS = -1  # node-set id of the cell centres; 0, 1, 2: the x-, y-, z-face grids
 
@@ -142,19 +144,7 @@ class Exchange:
             m[axis] += 1
             self._off.append(tuple(off))
             self._nodes.append(tuple(m))
-        N = dem.capacity
-        v3 = lambda shape: ti.Vector.field(3, float, shape)  # noqa: E731
-        self.u_p = v3(N)        # gas velocity at the bead, m/s
-        self.gradp_p = v3(N)    # pressure gradient at the bead, Pa/m
-        self.eps_p = ti.field(float, N)   # eps at the bead
-        self.beta_p = ti.field(float, N)  # beta_a, kg/s
-        self.f_drag = v3(N)     # F_d,a, N
-        self.f_press = v3(N)    # F_p,a, N
-        self.solid = ti.field(float, self.shape)  # unclamped solid fraction 1 - eps
-        self.n_clamped = ti.field(ti.i32, ())     # cells clamped at eps_min by the last voidage
-        self.rho_g = ti.field(float, ())
-        self.mu_g = ti.field(float, ())
-        self.eps_min = ti.field(float, ())
+        allocate(self, exchange_fields(dem.capacity, self.shape))
         self.set_gas(rho_g, mu_g, eps_min)
 
     def set_gas(self, rho_g: float, mu_g: float, eps_min: float = None):

@@ -170,6 +170,8 @@ import numpy as np
 import taichi as ti
 
 from ..physics.fluid.flow import _face_eps
+from ..physics.layout import allocate
+from .layout import ib_fields
 
 
 RECOMMENDED = {"n_md": 3, "retraction": 0.5}  # validated at D/h = 5 (module docstring)
@@ -319,15 +321,7 @@ class IBCoupler:
         reach = [self.alpha_radius + 0.5 * self.alpha_width + 0.5 * x for x in self.h]
         self._reach = tuple(reach)
         self._box = tuple(int(math.floor(2.0 * reach[d] / self.h[d])) + 2 for d in range(3))
-        N = self.n_markers
-        self.r_l = ti.Vector.field(3, float, N)
-        self.u_l = ti.Vector.field(3, float, N)
-        self.F_l = ti.Vector.field(3, float, N)
-        v3 = lambda: ti.Vector.field(3, float, ())  # noqa: E731
-        self.force_ib, self.torque_ib = v3(), v3()
-        self.v_prev, self.w_prev = v3(), v3()
-        self.u_int, self.l_int = v3(), v3()
-        self.u_int_prev, self.l_int_prev = v3(), v3()
+        allocate(self, ib_fields(self.n_markers))
         self.r_l.from_numpy(self.offsets)
         self._rigid_primed = False  # v_prev, w_prev hold the last step's body velocity
         self._grid_primed = False   # u_int_prev, l_int_prev hold the last step's integrals

@@ -47,6 +47,7 @@ import numpy as np
 import taichi as ti
 
 from ..constants import GRAVITY
+from .layout import allocate, intruder_fields
 
 MODES = ("free", "fixed", "prescribed")
 
@@ -83,16 +84,7 @@ class Intruder:
     def __init__(self, diameter: float, density: float, position, velocity=(0.0, 0.0, 0.0),
                  angular_velocity=(0.0, 0.0, 0.0), mode: str = "free",
                  gravity=GRAVITY):
-        v3 = lambda: ti.Vector.field(3, float, ())  # noqa: E731
-        self.x, self.v, self.omega = v3(), v3(), v3()
-        self.vp, self.wp = v3(), v3()
-        self.f_contact, self.t_contact = v3(), v3()
-        self.f_fluid, self.t_fluid = v3(), v3()
-        self.g = v3()
-        self.radius_f = ti.field(float, ())
-        self.inv_mass = ti.field(float, ())
-        self.inv_inertia = ti.field(float, ())
-        self.mode_f = ti.field(ti.i32, ())
+        allocate(self, intruder_fields())
         self.configure(diameter, density, mode, gravity)
         self.set_state(position, velocity, angular_velocity)
 

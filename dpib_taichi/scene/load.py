@@ -144,7 +144,7 @@ def _derive(scene: Scene, place: bool, unsafe: bool) -> tuple[list[str], dict]:
     flow = numerics.flow_substeps(flow, dt) if flow is not None else {}
 
     cells = [max(1, int(box[i] // cell_reach(d_max, d_min))) for i in range(3)]
-    memory = memory_bytes(d, n_beads, cells, flow.get("grid_bytes"), bool(intr))
+    memory = memory_bytes(d, n_beads, cells, flow.get("n_markers"))
     scene.beads = src.beads
     derived = dict(n_beads=n_beads, d_min=d_min, d_mean=d_mean, d_max=d_max,
                    m_min=bead["m_min"], m_mean=bead["m_mean"], m_max=bead["m_max"],

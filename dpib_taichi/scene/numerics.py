@@ -230,7 +230,8 @@ def fluid_numerics(d: dict, box, d_mean: float | None, intr=None):
     if intr:
         extra["flow_cfl_intruder"] = 0.5 * min(h)  # |V| dt_f must stay below this (run-time guard)
     return dict(flow_dt_max=dt_f_max, flow_dt_cfl=lim["dt_cfl"], flow_dt_visc=lim["dt_visc"],
-                flow_u_max=u_max, flow_h=h, grid_bytes=grid_bytes(cells, d["time"]["precision"]),
+                flow_u_max=u_max, flow_h=h, grid_bytes=grid_bytes(cells, d["time"]["precision"], f["solver"],
+                                                                     d["domain"]["periodic"], "intruder" in d),
                 **extra), problems
 
 

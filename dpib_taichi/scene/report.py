@@ -1,5 +1,6 @@
 """What a loaded scene reports: the derived quantities as `dpib check` prints them
-(:func:`describe`), as run-file attributes (:func:`derived_attrs`), and the memory estimate.
+(:func:`describe`), as run-file attributes (:func:`derived_attrs`), and the memory estimate,
+counted from the field tables the model's parts allocate from (:mod:`dpib_taichi.physics.layout`).
 
 A scene without beads says nothing about beads (no bead lines, neighbour cells or run-time
 estimate); one where nothing can touch prints no contact laws.
@@ -10,7 +11,11 @@ import math
 
 import numpy as np
 
-from ..physics.dem.constants import NEIGHBOURS, PAIRS_PER_BEAD
+from ..coupling.layout import exchange_fields, ib_fields
+from ..physics.dem.constants import NEIGHBOURS
+from ..physics.dem.layout import dem_capacities, dem_fields
+from ..physics.fluid.layout import gas_bytes
+from ..physics.layout import field_bytes, intruder_fields, real_bytes
 from . import derived as dv
 
 # throughput measured on a 2-core machine like CI's (benchmarks/results/dem_throughput.md),
@@ -21,33 +26,37 @@ MEASURED_THROUGHPUT = 8.5e6
 MEASURED_COUPLED_THROUGHPUT = 2.6e6
 
 
-def grid_bytes(cells, precision: str) -> int:
-    """Estimate of the gas grid's memory: 4 cell fields and 6 face fields, twice (the grid and
-    the solver's work fields)."""
-    nx, ny, nz = cells
-    n_faces = (nx + 1) * ny * nz + nx * (ny + 1) * nz + nx * ny * (nz + 1)
-    real = 8 if precision == "f64" else 4
-    return real * (4 * nx * ny * nz + 6 * n_faces) * 2
+def grid_bytes(cells, precision: str, solver: str = "mgpcg", periodic=(), ib: bool = False) -> int:
+    """Bytes of the gas (the Grid, the FlowSolver and its PressureSolver on the CPU), counted
+    from the tables they allocate from (physics/fluid/layout.py)."""
+    return gas_bytes(cells, solver, periodic, ib, real_bytes(precision))
 
 
-def memory_bytes(d: dict, n_beads: int, cells, grid: int | None, intruder: bool) -> int:
-    """Estimate of the memory of a run (bytes), counted from the fields per bead, per
-    neighbour cell and of the gas grid (``grid``: grid_bytes, None without gas)."""
-    slots = d["contact"]["slots"]
-    real = 8 if d["time"]["precision"] == "f64" else 4
-    # x v w f t vp wp x_ref (vec3) + radius mass 1/m 1/I (+ f_ext), wall history, slots, list rows
-    # (nbr), the pair store (packed lists: partner, owner, inbox position, tangential displacement,
-    # sqrt(m_eff); rev, stamp, inbox force + torque), cell and scan scratch
-    per_bead = (real * (3 * 8 + 4 + 6 * 3) + 4 * 7 + slots * (4 + 3 * real) + NEIGHBOURS * 4
-                + PAIRS_PER_BEAD * (4 * 3 + 4 * real + 4 + 4 + 6 * real) + 4 * 9)
-    n_cells = int(np.prod(cells))
-    memory = int(n_beads * per_bead + n_cells * 4 * 3)
-    if grid is not None:
-        per_bead += real * 3 * 6  # exchange: u, grad p, drag, pressure force at the bead, f_ext
-        memory = int(n_beads * per_bead + n_cells * 4 * 3 + grid)
+def memory_parts(d: dict, n_beads: int, cells, n_markers: int | None = None) -> dict:
+    """Bytes of each part a run allocates, {"DEM": ..., "intruder": ..., "gas": ...,
+    "exchange": ..., "immersed boundary": ...} (the parts the scene has), from the field tables
+    the parts allocate from (physics.layout): the DEM at the capacities model.build gives it
+    (dem_capacities), the gas on the CPU (a GPU run packs fewer multigrid levels: a few % of
+    the gas less). Taichi's own runtime (kernels, a few MB) and the host's copies during output
+    are not counted."""
+    real = real_bytes(d["time"]["precision"])
+    N, C = dem_capacities(n_beads, cells)
+    fluid, intruder = "fluid" in d, "intruder" in d
+    parts = {"DEM": field_bytes(dem_fields(N, C, d["contact"]["slots"], NEIGHBOURS, fluid, intruder), real)}
     if intruder:
-        memory += n_beads * (4 + 9 * real)  # bead-intruder history, reaction buffer
-    return memory
+        parts["intruder"] = field_bytes(intruder_fields(), real)
+    if fluid:
+        f = d["fluid"]
+        parts["gas"] = gas_bytes(f["cells"], f["solver"], d["domain"]["periodic"], intruder, real)
+        parts["exchange"] = field_bytes(exchange_fields(N, f["cells"]), real)
+        if intruder and n_markers is not None:
+            parts["immersed boundary"] = field_bytes(ib_fields(n_markers), real)
+    return parts
+
+
+def memory_bytes(d: dict, n_beads: int, cells, n_markers: int | None = None) -> int:
+    """The memory estimate of a run (bytes): the sum of :func:`memory_parts`."""
+    return int(sum(memory_parts(d, n_beads, cells, n_markers).values()))
 
 
 def _hours(seconds: float) -> str:

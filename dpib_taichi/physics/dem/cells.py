@@ -45,7 +45,9 @@ cell_list, cell_id, cell_rank.
 import numpy as np
 import taichi as ti
 
-SCAN_BLOCK = 1024  # entries per block of the exclusive scan
+from ..layout import allocate
+from . import layout
+from .constants import SCAN_BLOCK  # noqa: F401  (lists.py takes it from here)
 
 
 def hilbert_index(m, a, b):
@@ -107,20 +109,9 @@ class Cells:
     """The binning cells and the box geometry of the DEM (a part of :class:`~.solver.DEM`)."""
 
     def _alloc_cells(self, N, C):
-        self.cell_id = ti.field(ti.i32, N)
-        self.cell_rank = ti.field(ti.i32, N)
-        self.cell_list = ti.field(ti.i32, N)
-        self.cell_count = ti.field(ti.i32, C)
-        self.cell_start = ti.field(ti.i32, C + 1)
-        self.block_off = ti.field(ti.i32, (C + SCAN_BLOCK - 1) // SCAN_BLOCK + 1)
-        self.grid = ti.Vector.field(3, ti.i32, ())
-        # cell (cx, cy, cz) -> index col_rank[cc . col_stride] * grid[fast] + cc[fast] (cell_order)
-        self.col_stride = ti.Vector.field(3, ti.i32, ())
-        self.fast_axis = ti.Vector.field(3, ti.i32, ())  # the unit vector of the fast axis
-        self.col_rank = ti.field(ti.i32, C)
-        self.inv_h = ti.Vector.field(3, float, ())
-        self.box = ti.Vector.field(3, float, ())
-        self.per_on = ti.field(ti.i32, 3)  # 1 on a periodic axis (periodic DEM only)
+        # cell (cx, cy, cz) -> index col_rank[cc . col_stride] * grid[fast] + cc[fast] (cell_order);
+        # per_on: 1 on a periodic axis (periodic DEM only)
+        allocate(self, layout.cell_fields(N, C))
 
     def _configure_cells(self, box, reach, per):
         """The grid for a box (cells at least reach wide, at most cell_capacity of them), its

@@ -20,3 +20,7 @@ def cell_reach(d_max: float, d_min: float) -> float:
 
 
 PAIRS_PER_BEAD = 16  # capacity of the pair store (half-list pairs), per bead of capacity
+
+SCAN_BLOCK = 1024  # entries per block of the exclusive scan (cells.py, lists.py)
+REDUCE_BLOCK = 1024  # beads per block of the intruder's contact sum (forces.py)
+N_FLAGS = 6  # failure flags of the guards (guards.py)

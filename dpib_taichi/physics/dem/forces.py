@@ -42,29 +42,20 @@ import taichi as ti
 from .guards import BIG, F_INTRUDER, F_OVERFLOW, F_OVERLAP, I_OVERLAP
 from .laws import damping_coefficients, spring_dashpot
 
-REDUCE_BLOCK = 1024  # beads per block of the intruder's contact sum
+from ..layout import allocate
+from . import layout
+from .constants import REDUCE_BLOCK
 
 
 class Forces:
     """The force kernels of the DEM (a part of :class:`~.solver.DEM`)."""
 
     def _alloc_forces(self, N, body):
-        v3 = lambda shape: ti.Vector.field(3, float, shape)  # noqa: E731
-        self.wall_dt = v3((N, 6))  # bead-wall history, by memory index (permuted with the beads)
-        self.wall_mask = ti.field(ti.i32, N)  # bit wl: wall_dt[i, wl] may be nonzero
-        self.gravity = ti.Vector.field(3, float, ())
-        self.wall_on = ti.field(ti.i32, 6)
-        # [pair type: 0 bead-bead, 1 bead-wall, 2 bead-intruder, 3 intruder-wall][k_n, k_t, c_n, c_t, mu]
-        self.law = ti.field(float, (4, 5))
-        self.skin = ti.field(float, ())  # gap within which a contact may start inside a step
-        if body is not None:
-            self.int_dt = v3(N)  # bead-intruder tangential displacement, by memory index
-            self.c_on = ti.field(ti.i32, N)  # bead i touches the intruder (memory index)
-            self.c_f, self.c_t = v3(N), v3(N)  # its force and torque on the intruder
-            nb = (N + REDUCE_BLOCK - 1) // REDUCE_BLOCK
-            self.blk_f, self.blk_t = v3(nb), v3(nb)
-            self.int_wall_dt = v3(6)
-            self.int_overlap = ti.field(float, ())  # largest intruder overlap / smaller diameter
+        # wall_dt: bead-wall history by memory index (permuted with the beads), wall_mask bit wl:
+        # wall_dt[i, wl] may be nonzero; law[pair type: 0 bead-bead, 1 bead-wall, 2 bead-intruder,
+        # 3 intruder-wall][k_n, k_t, c_n, c_t, mu]; skin: the gap within which a contact may start
+        # inside a step; int_dt, c_on: bead-intruder history and contact (memory index)
+        allocate(self, layout.force_fields(N, body is not None))
 
     @ti.kernel
     def forces(self, dt: float, kick: ti.i32):

@@ -34,11 +34,14 @@ wall_on, wall_dt; writes sums.
 import numpy as np
 import taichi as ti
 
+from ..layout import allocate
+from . import layout
+from .constants import N_FLAGS
+
 BIG = 2 ** 31 - 1
 
 # flag slots: the smallest offending particle id per guard, BIG when clear
 F_OVERFLOW, F_OVERLAP, F_NAN, F_ESCAPE, F_NEIGHBOURS, F_INTRUDER = 0, 1, 2, 3, 4, 5
-N_FLAGS = 6
 # F_INTRUDER holds one of these codes (BIG when clear)
 I_NAN, I_ESCAPE, I_OVERLAP = 0, 1, 2
 
@@ -59,12 +62,7 @@ class Guards:
     """The DEM's guards and diagnostics (a part of :class:`~.solver.DEM`)."""
 
     def _alloc_guards(self):
-        self.overlap_limit = ti.field(float, ())
-        self.d_max = ti.field(float, ())
-        self.max_overlap = ti.field(float, ())
-        self.flags = ti.field(ti.i32, N_FLAGS)
-        self.n_escaped = ti.field(ti.i32, ())  # beads taken out through an open face (park_escaped)
-        self.sums = ti.field(float, 12)
+        allocate(self, layout.guard_fields())  # n_escaped: beads taken out through an open face
 
     def clear_flags(self):
         for k in range(N_FLAGS):

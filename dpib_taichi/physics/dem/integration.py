@@ -23,12 +23,15 @@ x, vp, wp, rebuild. predict_static reads v, w; writes vp, wp.
 
 import taichi as ti
 
+from ..layout import allocate
+from . import layout
+
 
 class Integration:
     """The DEM's time stepping (a part of :class:`~.solver.DEM`)."""
 
     def _alloc_integration(self):
-        self.fixed = ti.field(ti.i32, ())
+        allocate(self, layout.integration_fields())
 
     def step(self, dt: float):
         """One DEM step (after the first force evaluation)."""

@@ -38,7 +38,8 @@ writes hist_n, hist_pid, hist_dt, flags.
 
 import taichi as ti
 
-from .cells import SCAN_BLOCK
+from ..layout import allocate
+from . import layout
 from .constants import LIST_MARGIN, LIST_MARGIN_MIN, MARGIN_LONG, MARGIN_SHORT, MARGIN_STEP, PAIRS_PER_BEAD
 from .guards import F_NEIGHBOURS, F_OVERFLOW
 
@@ -47,37 +48,13 @@ class NeighbourLists:
     """The neighbour lists and history slots of the DEM (a part of :class:`~.solver.DEM`)."""
 
     def _alloc_lists(self, N, S, NB):
-        v3 = lambda shape: ti.Vector.field(3, float, shape)  # noqa: E731
-        # contact history between list builds: with the list entry (pair_dt below); across a
-        # build, a reorder and in checkpoints: per owner, by pid (the slots)
-        self.hist_n = ti.field(ti.i32, N)
-        self.hist_pid = ti.field(ti.i32, (N, S))
-        self.hist_dt = v3((N, S))
+        # contact history between list builds: with the list entry (pair_dt); across a build, a
+        # reorder and in checkpoints: per owner, by pid (the slots hist_*); half lists: bead i
+        # lists the partners of higher pid (it owns those pairs), first in a row nbr[i, :nbr_n[i]]
+        # (the build's scratch), then packed (CSR, what the force loop walks; module docstring)
+        allocate(self, layout.list_fields(N, S, NB))
         self.hist_in_lists = False  # host: pair_dt holds the history (the slots are stale)
-        # half lists: bead i lists the partners of higher pid (it owns those pairs), first in
-        # a row nbr[i, :nbr_n[i]] (the build's scratch), then packed (CSR, what the force
-        # loop walks; module docstring)
-        P = N * PAIRS_PER_BEAD
-        self.pair_capacity = P
-        self.nbr_n = ti.field(ti.i32, N)
-        self.nbr = ti.field(ti.i32, (N, NB))
-        self.own_start = ti.field(ti.i32, N + 1)
-        self.pair_j = ti.field(ti.i32, P)
-        self.pair_owner = ti.field(ti.i32, P)
-        self.rpos = ti.field(ti.i32, P)
-        self.pair_dt = v3(P)
-        self.pair_sm = ti.field(float, P)  # sqrt(m_eff) of the pair
-        self.rev_n = ti.field(ti.i32, N)
-        self.rev_fill = ti.field(ti.i32, N)
-        self.rev_start = ti.field(ti.i32, N + 1)
-        self.bead_block = ti.field(ti.i32, (N + SCAN_BLOCK - 1) // SCAN_BLOCK + 1)  # scan scratch
-        self.rev = ti.field(ti.i32, P)
-        self.inbox = ti.Vector.field(6, float, P)  # (force, torque) on the partner
-        self.inbox_stamp = ti.field(ti.i32, P)
-        self.stamp = ti.field(ti.i32, ())
-        self.x_ref = v3(N)
-        self.rebuild = ti.field(ti.i32, ())
-        self.margin = ti.field(float, ())  # list reach beyond contact (m)
+        self.pair_capacity = N * PAIRS_PER_BEAD
         self.builds = 0
         self.since_build = 0  # DEM steps since the last list build
         self.margin_range = (0.0, 0.0)

@@ -26,29 +26,15 @@ inv_inertia, pid, wall_dt, wall_mask (and f_ext, int_dt), rebuild.
 import numpy as np
 import taichi as ti
 
+from ..layout import allocate
+from . import layout
+
 
 class BeadState:
     """The bead fields of the DEM and their input and output (a part of :class:`~.solver.DEM`)."""
 
     def _alloc_state(self, N):
-        v3 = lambda shape: ti.Vector.field(3, float, shape)  # noqa: E731
-        vs = lambda: ti.Vector.field(3, float)  # noqa: E731
-        self.x, self.v, self.w = vs(), vs(), vs()
-        self.vp, self.wp = vs(), vs()
-        self.radius = ti.field(float)
-        ti.root.dense(ti.i, N).place(self.x, self.radius)
-        ti.root.dense(ti.i, N).place(self.v, self.w, self.vp, self.wp)
-        self.inv_mass, self.pid = ti.field(float, N), ti.field(ti.i32, N)
-        self.f, self.t = v3(N), v3(N)
-        self.mass = ti.field(float, N)
-        self.inv_inertia = ti.field(float, N)
-        if self.has_ext:
-            self.f_ext = v3(N)
-        self.n = ti.field(ti.i32, ())
-        self.tmp_v = v3(N)
-        self.tmp_s = ti.field(float, N)
-        self.tmp_i = ti.field(ti.i32, N)
-        self.perm = ti.field(ti.i32, N)
+        allocate(self, layout.state_fields(N, self.has_ext))
 
     def load(self, position, velocity, angular_velocity, radius, density=None, mass=None, pid=None):
         """Copy a bead set in (numpy, SI); history cleared; pid defaults to 0..n-1."""

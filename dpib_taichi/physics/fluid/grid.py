@@ -29,6 +29,9 @@ face 0 writes face n with the same value), and cell -1 is cell n - 1.
 import numpy as np
 import taichi as ti
 
+from ..layout import allocate
+from .layout import face_shapes, grid_fields
+
 
 @ti.data_oriented
 class Grid:
@@ -41,16 +44,8 @@ class Grid:
         self.size = tuple(float(s) for s in size)
         self.h = tuple(self.size[a] / self.shape[a] for a in range(3))
         self.cell_volume = float(np.prod(self.h))
-        f = lambda shape: ti.field(float, shape)  # noqa: E731
-        self.eps, self.eps_old, self.p, self.div = f(self.shape), f(self.shape), f(self.shape), f(self.shape)
-        fx, fy, fz = (nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1)
-        self.face_shapes = (fx, fy, fz)
-        self.u, self.v, self.w = f(fx), f(fy), f(fz)
-        self.u_star, self.v_star, self.w_star = f(fx), f(fy), f(fz)
-        self.beta_x, self.beta_y, self.beta_z = f(fx), f(fy), f(fz)
-        self.bv_x, self.bv_y, self.bv_z = f(fx), f(fy), f(fz)
+        self.face_shapes = face_shapes(self.shape)
         self.has_ib = bool(ib)
-        if self.has_ib:
-            self.f_ib_x, self.f_ib_y, self.f_ib_z = f(fx), f(fy), f(fz)
+        allocate(self, grid_fields(self.shape, self.has_ib))
         self.eps.fill(1.0)
         self.eps_old.fill(1.0)

@@ -48,6 +48,7 @@ import taichi as ti
 
 from .fused import _mg_pack, _mg_serial_coarsen, _mg_serial_vcycle, _whole_solve
 from ....constants import FACES
+from ..layout import SERIAL_BELOW, SERIAL_BELOW_GPU, coarse_levels  # (the memory estimate reads them there)
 from .krylov import _cg_direction, _cg_step, _jacobi_pair
 from .multigrid import _coarsen_coeffs, _mg_coarsest, _mg_down, _mg_up
 from .stencil import (_DMIN, _FF, _NMETA, _NSCAL, _RR, _SUM, _build_diag, _diag_check, _fill,
@@ -65,8 +66,7 @@ METHODS = ("jacobi", "cg", "mgpcg")
 # from 32^3 on parallel, where a machine with more cores may do better; their coarser levels
 # join the serial kernel. On a GPU one thread is one GPU thread, so the threshold is kept small
 # there (4096, not measured on a GPU).
-SERIAL_BELOW = 32768
-SERIAL_BELOW_GPU = 4096
+# (SERIAL_BELOW = 32768, SERIAL_BELOW_GPU = 4096: fluid/layout.py)
 
 
 class SolverNotConverged(RuntimeError):
@@ -197,15 +197,8 @@ class PressureSolver:
             serial_below = SERIAL_BELOW if cpu else SERIAL_BELOW_GPU
         fine = _Level(shape, serial_below, f=self._r, x=self._z)
         self._levels = [fine]
-        if method == "mgpcg":
-            cur = shape
-            while True:
-                ratio = tuple((2 if n % 4 == 0 else 1) if per[a] else (2 if n > 2 else 1)
-                              for a, n in enumerate(cur))
-                if max(ratio) == 1:
-                    break
-                cur = tuple((n + r - 1) // r for n, r in zip(cur, ratio))
-                self._levels.append(_Level(cur, serial_below, ratio=ratio))
+        for cur, ratio in coarse_levels(shape, per, method)[1:]:  # the shapes the memory estimate counts
+            self._levels.append(_Level(cur, serial_below, ratio=ratio))
         # the serial levels in one launch (fused.py) when there are two or more
         first = next((q for q, lev in enumerate(self._levels) if lev.serial), len(self._levels))
         self._fused_from = first if (fuse_serial and len(self._levels) - first >= 2) else None

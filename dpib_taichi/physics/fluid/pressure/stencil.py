@@ -50,15 +50,16 @@ Kernels (on the fine grid's 3-D arrays; reads -> writes)
 """
 import taichi as ti
 
+from ..layout import NMETA as _NMETA  # noqa: F401  (entries of a level descriptor m; fused.py, solver.py)
+from ..layout import NSCAL as _NSCAL
+
 # slots of the per-solver scalar array
-_RR, _FF, _RZ, _RZN, _DQ, _ALPHA, _BETA, _SUM, _DMIN = range(9)
-_NSCAL = 9
+_RR, _FF, _RZ, _RZN, _DQ, _ALPHA, _BETA, _SUM, _DMIN = range(_NSCAL)
 
 _A3 = ti.types.ndarray(ndim=3)
 _A1 = ti.types.ndarray(ndim=1)
 _PER = ti.types.vector(3, ti.i32)  # 1 on a periodic axis
 _MI = ti.types.ndarray(dtype=ti.i32, ndim=2)  # rows of level descriptors (fused.py)
-_NMETA = 10  # entries of a level descriptor m
 
 
 # ----------------------------------------------------------------------------- layouts
