@@ -13,19 +13,27 @@
 Running is :mod:`dpib_taichi.runner`'s (``run_scene``, ``prepare_bed``), plotting
 :mod:`dpib_taichi.analysis.plots`'s, sweeps :mod:`dpib_taichi.sweep`'s; nothing here but the
 arguments and the exit codes: 0 done, 2 bad input (scene, options, existing run), 3 the run
-failed a guard, 130 interrupted (Ctrl-C, checkpoint written).
+failed a guard, 130 interrupted by Ctrl-C (SIGINT), 143 stopped by SIGTERM (both at a safe
+point with a checkpoint written, or before stepping began with no new output).
 """
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 
 from . import __version__
 from .backend import ARCHES
-from .errors import Interrupted, RunFailure, SceneError, UsageError
+from .errors import Interrupted, RunFailure, SceneError, Terminated, UsageError
 
-EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED = 2, 3, 130
+EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_TERMINATED = 2, 3, 130, 128 + signal.SIGTERM
+
+
+def _on_sigterm(signum, frame):
+    """SIGTERM outside the stepping (which turns it into a stop at a safe point, as Ctrl-C):
+    raised as Terminated, handled where a KeyboardInterrupt is."""
+    raise Terminated()
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -103,6 +111,10 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (main() called from a thread)
+        pass
+    try:
         if args.verb == "check":
             return cmd_check(args)
         if args.verb == "run":
@@ -126,13 +138,15 @@ def main(argv=None) -> int:
     except RunFailure as exc:
         print(f"\nrun failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
-    except Interrupted:  # the Simulation has said where it stopped
-        return EXIT_INTERRUPTED
-    except KeyboardInterrupt:  # Ctrl-C before stepping began (loading, compiling, preparing a bed)
-        print("\ninterrupted before the run began stepping (loading, compiling or preparing its bed; a "
+    except Interrupted as exc:  # the Simulation has said where it stopped
+        return 128 + exc.signum
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM before stepping began (loading, compiling, a bed)
+        code = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        what = "terminated (SIGTERM)" if code == EXIT_TERMINATED else "interrupted"
+        print(f"\n{what} before the run began stepping (loading, compiling or preparing its bed; a "
               "bed is cached only once complete): no new output; an earlier run.h5 there is left as it "
               "was (with --resume: cut back to its checkpoint, resumable as before)", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return code
     return 0
 
 
@@ -212,7 +226,7 @@ def cmd_sweep(args) -> int:
     """`dpib sweep`: the points run as `dpib run` subprocesses (dpib_taichi/sweep.py).
 
     Exit 0 when every point finished, 2 bad input (nothing run), 3 a point not finished,
-    130 interrupted.
+    130 interrupted (Ctrl-C), 143 stopped by SIGTERM (the running points checkpoint either way).
     """
     from .sweep import sweep
     return sweep(args.scene, params=args.params, sets=args.overrides, out=args.out, jobs=args.jobs,

@@ -24,4 +24,17 @@ class UsageError(Exception):
 
 
 class Interrupted(Exception):
-    """Ctrl-C stopped a run at a safe point; its checkpoint is written and it resumes. Exit code 130."""
+    """Ctrl-C (SIGINT) or SIGTERM stopped a run at a safe point; its checkpoint is written and
+    it resumes. Exit code 128 + the signal's number: 130 for SIGINT, 143 for SIGTERM.
+
+    signum: the signal that stopped it."""
+
+    def __init__(self, message: str = "", signum: int = 2):
+        super().__init__(message)
+        self.signum = int(signum)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM before stepping began (loading, compiling, preparing a bed) or in a sweep parent:
+    handled where KeyboardInterrupt is (the same clean-up), exit code 143 (128 + 15)."""
+

@@ -102,7 +102,7 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
         sim = Simulation(model, writer, quiet=quiet, hooks=hooks)
     if sim.run(fresh=not resume) == "interrupted":
         raise Interrupted(f"interrupted at step {model.step_index}, t = {model.time:.6g} s; "
-                          f"checkpoint written to {path}")
+                          f"checkpoint written to {path}", signum=sim.stop_signal)
     rate = model.dem.n[None] * max(model.step_index, 1) / max(sim.wall_seconds, 1e-9)
     log(f"finished: {model.step_index} steps, t = {model.time:.6g} s, "
         f"{sim.wall_seconds:.2f} s stepping ({rate:.3g} particle-steps/s), "

@@ -58,7 +58,8 @@ What it does, and why this way:
   ``DIR/plots``; with none, a note says so and no figure is drawn.
 - **Exit code.** 0 when every point is finished, 2 bad input (nothing run), 3 when any
   point is not finished at the end (each such point is reported; the others still ran),
-  130 interrupted (running points get SIGINT, write their checkpoint, and resume next time).
+  130 interrupted by Ctrl-C, 143 stopped by SIGTERM (the running points get the same signal,
+  write their checkpoint, and resume next time).
 
 Sweep spec file (TOML; ``scenes/paper/sweep.toml`` is one). Recognised by its top-level
 ``scene`` key, which a scene file never has::
@@ -85,13 +86,13 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from .errors import SceneError, UsageError
+from .errors import SceneError, Terminated, UsageError
 
 # Columns of summary.csv that measure the machine, not the physics: leave them out when
 # comparing two sweeps (e.g. the same sweep run locally and on a cluster).
 TIMING_COLUMNS = ("wall_seconds", "compile_seconds")
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 130
+EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 2, 3, 130, 143
 SPEC_KEYS = ("scene", "set", "param")
 LOG_NAME = "sweep.log"
 MAX_FOLDER_CHARS = 96
@@ -452,12 +453,14 @@ def _last_line(path: str) -> str:
     return lines[-1][:300] if lines else ""
 
 
-def _interrupt_live():
+def _interrupt_live(signum: int = signal.SIGINT):
+    """Send ``signum`` (SIGINT or SIGTERM) to the running points: each stops at its next safe
+    point with a checkpoint (exit 130 or 143) and resumes when the sweep is run again."""
     with _live_lock:
         procs = list(_live)
     for p in procs:
         try:
-            p.send_signal(signal.SIGINT)
+            p.send_signal(signum)
         except OSError:
             pass
 
@@ -465,8 +468,9 @@ def _interrupt_live():
 def run_local(tasks: list, jobs: int, report) -> dict:
     """Run tasks with ``jobs`` at a time on this machine; returns {index: result}.
 
-    On Ctrl-C the running points get SIGINT (they checkpoint and exit 130), the queued
-    ones are dropped, and KeyboardInterrupt is raised again once they have exited.
+    On Ctrl-C the running points get SIGINT (they checkpoint and exit 130), on SIGTERM
+    (errors.Terminated) SIGTERM (exit 143); the queued ones are dropped, and the exception is
+    raised again once they have exited.
     """
     from concurrent.futures import ThreadPoolExecutor, as_completed
     results = {}
@@ -477,9 +481,9 @@ def run_local(tasks: list, jobs: int, report) -> dict:
             res = fut.result()
             results[res["index"]] = res
             report(res)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         pool.shutdown(wait=False, cancel_futures=True)
-        _interrupt_live()
+        _interrupt_live(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
         pool.shutdown(wait=True)
         raise
     pool.shutdown(wait=True)
@@ -682,23 +686,24 @@ def sweep(target: str, params=(), sets=(), out: str | None = None, jobs: int = 1
             log(f"[{p.index + 1}/{n}] {p.label}: FAILED (exit code {res['returncode']}): {res['message']} "
                 f"(log: {os.path.join(out_dir, p.folder, LOG_NAME)})")
 
-    interrupted = False
+    interrupted = 0  # the exit code of a stop by a signal
     results = {}
     try:
         if client is not None:
             results = run_dask(tasks, client, report)
         elif tasks:
             results = run_local(tasks, jobs, report)
-    except KeyboardInterrupt:
-        interrupted = True
-        log("\nsweep interrupted: running points wrote their checkpoints; run the same command to resume")
+    except KeyboardInterrupt as exc:
+        interrupted = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        log(f"\nsweep {'terminated (SIGTERM)' if isinstance(exc, Terminated) else 'interrupted'}: running "
+            "points wrote their checkpoints; run the same command to resume")
     rows, csv_path, plots = write_outputs(points, out_dir, results, log=log)
     log(f"wrote {csv_path}")
     for q in plots:
         log(f"wrote {q}")
     bad = [r for r in rows if r["status"] != "finished"]
     if interrupted:
-        return EXIT_INTERRUPTED
+        return interrupted
     if bad:
         print(f"sweep: {len(bad)} of {n} point(s) not finished: "
               + "; ".join(f"{r['point']} ({r['folder']}): {r['status']}" for r in bad), file=sys.stderr)

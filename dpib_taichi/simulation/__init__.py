@@ -8,8 +8,8 @@ outside the box (through an open face with ``domain.on_escape = "remove"``:
 taken out of the run instead), contact-history overflow. A failing guard stops the run
 with what, which bead, step and time, sets ``status = "failed: ..."`` and
 keeps the last good checkpoint (a checkpoint is written only after the
-guards pass). SIGINT stops at the next guard point with a checkpoint and
-``status = "interrupted"``.
+guards pass). SIGINT or SIGTERM stops at the next guard point with a checkpoint and
+``status = "interrupted"`` (``stop_signal`` says which).
 """
 from __future__ import annotations
 
@@ -24,6 +24,9 @@ from ..physics.dem.guards import (BIG, F_ESCAPE, F_INTRUDER, F_NAN, F_NEIGHBOURS
                                   I_ESCAPE, I_NAN)
 
 GUARD_STEPS = 100
+# signals that stop a run at the next safe point with a checkpoint: Ctrl-C, and what batch
+# systems (Slurm, PBS, Kubernetes, Dask) send to end a job
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class Simulation:
@@ -47,6 +50,7 @@ class Simulation:
         self.progress = (not quiet and sys.stderr.isatty()) if progress is None else progress
         self.log = (lambda *a, **k: None) if quiet else log
         self.interrupted = False
+        self.stop_signal = signal.SIGINT  # the signal that set interrupted (SIGINT or SIGTERM)
         self.wall_seconds = 0.0
         self.compile_seconds = 0.0
         self.hook_seconds = 0.0  # scheduled readers (rendering): not stepping time
@@ -292,22 +296,24 @@ class Simulation:
 
     def run(self, fresh: bool = True) -> str:
         """Run to the end; returns the final status. Raises RunFailure after recording it."""
-        old = signal.getsignal(signal.SIGINT)
-
-        def on_sigint(signum, frame):
+        def on_signal(signum, frame):
             self.interrupted = True
+            self.stop_signal = signum
 
+        old = {}
         try:
-            signal.signal(signal.SIGINT, on_sigint)
+            for sig in STOP_SIGNALS:
+                old[sig] = signal.getsignal(sig)
+                signal.signal(sig, on_signal)
         except ValueError:  # not the main thread
-            old = None
+            old = {}
         try:
             return self._run(fresh)
         finally:
             for h in self.hooks:
                 h.finish(self)
-            if old is not None:
-                signal.signal(signal.SIGINT, old)
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
 
     def _run(self, fresh: bool) -> str:
         m = self.model
@@ -356,7 +362,8 @@ class Simulation:
                         h(self)
                         self.hook_seconds += _time.perf_counter() - t_h
                 if self.interrupted:
-                    self.log(f"\ninterrupted at step {s}, t = {m.time:.6g} s; checkpoint written")
+                    self.log(f"\ninterrupted ({signal.Signals(self.stop_signal).name}) at step {s}, "
+                             f"t = {m.time:.6g} s; checkpoint written")
                     self.flush("interrupted")
                     return "interrupted"
                 if bar is not None:

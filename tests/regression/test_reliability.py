@@ -1,13 +1,23 @@
-"""The memory estimate of `dpib check` against what the model allocates.
+"""What batch machines do to runs, through the real command line: SIGTERM.
 
-Reference: the estimate (scene.derived["memory_bytes"]) equals the bytes of every Taichi field
-and ndarray the model allocates, exactly (both are read from the same field tables).
+Reference: a run stopped by SIGTERM and resumed equals one uninterrupted run of the same
+length bit for bit (CPU, one thread: the checkpoint holds the full state); the stop exits
+with the documented code (README: 143 SIGTERM) and no traceback; and the memory estimate of
+`dpib check` equals the bytes of every Taichi field and ndarray the model allocates, exactly
+(both are read from the same field tables).
 """
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+import time
 
+import h5py
+import numpy as np
 import pytest
 
+from tests.support import child_env, dpib
 
 SCENE = """
 name = "reliability"
@@ -42,6 +52,80 @@ def scene_file(tmp_path_factory):
     return path
 
 
+
+def start(scene_file, out, *extra):
+    """`dpib run` in the background (one thread), once its run file exists (its first flush)."""
+    proc = subprocess.Popen([sys.executable, "-m", "dpib_taichi", "run", str(scene_file), "--out", str(out),
+                             "--threads", "1", "--quiet", *extra], env=child_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not (out / "run.h5").exists() and time.time() - t0 < 120:
+        assert proc.poll() is None, proc.communicate()[1]
+        time.sleep(0.05)
+    return proc
+
+
+def read_all(path):
+    with h5py.File(path, "r") as f:
+        series = {k: np.asarray(v) for k, v in f["series"].items()}
+        ck = {k: np.asarray(v) for k, v in f["checkpoint"].items()}
+        return series, ck, dict(f.attrs)
+
+
+
+def test_sigterm_stops_at_a_checkpoint_and_resume_is_bit_for_bit(scene_file, tmp_path):
+    """SIGTERM (what Slurm, PBS, Kubernetes send): exit 143, status "interrupted", checkpoint at the
+    stop; resumed to t_end the run equals an uninterrupted run to t_end bit for bit (every /series
+    column and the checkpoint)."""
+    out = tmp_path / "run"
+    proc = start(scene_file, out)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err
+    series, ck, attrs = read_all(out / "run.h5")
+    assert attrs["status"] == "interrupted"
+    stop = int(attrs["steps"])
+    assert int(ck["step"]) == stop > 0
+    t_end = round(float(attrs["sim_time"]) + 0.003, 4)
+    dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--resume",
+         "--set", f"time.end={t_end}")
+    ref = tmp_path / "ref"
+    dpib("run", str(scene_file), "--out", str(ref), "--threads", "1", "--quiet", "--set", f"time.end={t_end}")
+    got, ref_got = read_all(out / "run.h5"), read_all(ref / "run.h5")
+    assert got[2]["status"] == ref_got[2]["status"] == "finished"
+    assert int(got[2]["steps"]) == int(ref_got[2]["steps"]) > stop
+    for k in ref_got[0]:
+        assert np.array_equal(got[0][k], ref_got[0][k]), k
+    for k in ref_got[1]:
+        assert np.array_equal(got[1][k], ref_got[1][k]), k
+
+
+def test_sigterm_to_a_sweep_stops_its_points_and_the_rerun_resumes_them(scene_file, tmp_path):
+    """`dpib sweep` on SIGTERM: its running point gets SIGTERM, checkpoints (status "interrupted"),
+    the sweep exits 143; the same sweep run again resumes the point from its checkpoint."""
+    out = tmp_path / "sweep"
+    args = ["sweep", str(scene_file), "--param", "contact.e_n=[0.5]", "--out", str(out), "--threads", "1"]
+    proc = subprocess.Popen([sys.executable, "-m", "dpib_taichi", *args, "--quiet"], env=child_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = out / "e_n=0.5" / "run.h5"
+    t0 = time.time()
+    while not run.exists() and time.time() - t0 < 120:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err
+    with h5py.File(run, "r") as f:
+        assert f.attrs["status"] == "interrupted"
+        t_stop = float(f.attrs["sim_time"])
+    p = dpib(*args, "--set", f"time.end={round(t_stop + 0.002, 4)}")
+    assert "interrupted: resume from its checkpoint" in p.stdout, p.stdout
+    with h5py.File(run, "r") as f:
+        assert f.attrs["status"] == "finished"
 
 
 def test_memory_estimate_equals_what_the_model_allocates():
