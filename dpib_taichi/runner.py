@@ -8,12 +8,17 @@
 ``resume=True``), steps it to the scene's end and draws the plots the scene asks for.
 :func:`prepare_bed` runs a bed-preparation scene the same way and saves its settled bed.
 
+Before anything is compiled: the scene is validated, the output folder is created and written to once (a path under a file, read-only
+or without permission is refused), and it is locked for the life of the run (one run per folder:
+:mod:`dpib_taichi.output.lock`).
+
 Outcomes other than a finished run are exceptions (:mod:`dpib_taichi.errors`), which the
 command line maps to its exit codes: SceneError and UsageError (bad input, nothing run),
 RunFailure (a guard stopped the run; the run file records why and keeps its last good
-checkpoint), Interrupted (Ctrl-C stopped it at a safe point, checkpoint written: ``resume=True``
-continues it). A Ctrl-C before stepping begins (loading, compiling, preparing a bed) raises
-KeyboardInterrupt and leaves any earlier run file as it was.
+checkpoint), Interrupted (Ctrl-C or SIGTERM stopped it at a safe point,
+checkpoint written: ``resume=True`` continues it). A Ctrl-C before stepping begins (loading,
+compiling, preparing a bed) raises KeyboardInterrupt (a SIGTERM under the command line,
+errors.Terminated) and leaves any earlier run file as it was.
 """
 from __future__ import annotations
 
@@ -25,6 +30,7 @@ import tempfile
 
 from . import __version__, bedcache
 from .errors import Interrupted, UsageError
+from .output.lock import FolderLock
 from .scene.load import derived_attrs, describe, load_scene
 
 
@@ -47,17 +53,37 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
     log = _quiet_log if quiet else print
     if resume and force:
         raise UsageError("--resume and --force exclude each other")
+    dry = load_scene(scene_path, overrides, place=False, unsafe=unsafe)  # every check but the placement
+    out = out or os.path.join("runs", dry.name)
+    path = os.path.join(out, "run.h5")
+    if resume and not os.path.exists(path):
+        raise UsageError(f"--resume: no run file at {path}")
     if not resume:
-        _ensure_prepared_bed(scene_path, overrides, arch, threads, unsafe, log)
+        _check_output(out, path, force)
+    created = not os.path.exists(out)
+    make_output_folder(out)
+    lock = FolderLock(out)  # one run per folder, from here to the end of this call
+    try:
+        return _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, unsafe, quiet, log)
+    finally:
+        lock.release()
+        if created and os.listdir(out) == [os.path.basename(lock.path)]:  # refused before writing: no trace
+            try:
+                os.remove(lock.path)
+                os.rmdir(out)
+            except OSError:
+                pass
+
+
+def _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, unsafe, quiet, log) -> str:
+    """run_scene's work once the output folder is checked and locked."""
+    if not resume:
+        _ensure_prepared_bed(scene_path, dry, arch, threads, log)
     sc = load_scene(scene_path, overrides, place=not resume, unsafe=unsafe)
     for w in sc.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    out = out or os.path.join("runs", sc.name)
-    path = os.path.join(out, "run.h5")
     if resume:
         ck, attrs = _checkpoint_for_resume(scene_path, sc, path, unsafe)
-    else:
-        _check_output(out, path, force)
     from . import backend
     try:
         arch_used = backend.init(arch, sc.data["time"]["precision"], threads)
@@ -89,7 +115,6 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
         # the resumed scene's text (time.end may have changed), as late as can be
         writer.flush(None, dict(scene=sc.text, status="running"))
     else:  # (an old run.h5 under force is replaced at the first flush, not before)
-        os.makedirs(out, exist_ok=True)
         attrs = dict(scene=sc.text, version=__version__, taichi_version=".".join(map(str, ti.__version__)),
                      arch=arch_used, precision=sc.data["time"]["precision"],
                      threads=threads if threads else 0, steps=0, sim_time=0.0,
@@ -136,6 +161,36 @@ def _checkpoint_for_resume(scene_path: str, sc, path: str, unsafe: bool):
     return ck, attrs
 
 
+def make_output_folder(out: str):
+    """Create the output folder (and its parents) and make sure this process may write in it:
+    UsageError (exit 2) with the path and the reason otherwise, before anything is compiled."""
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create the output folder ({_why(exc, out)})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out}: cannot write in the output folder (permission denied)")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".dpib-write-test.", dir=out)
+        os.close(fd)
+        os.remove(probe)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write in the output folder ({_why(exc, out)})") from None
+
+
+def _why(exc: OSError, out: str) -> str:
+    """An OSError in words, naming the path at fault when it is not ``out`` itself."""
+    what = (exc.strerror or str(exc)).lower()
+    where = exc.filename if exc.filename and os.fspath(exc.filename) != out else None
+    if isinstance(exc, (NotADirectoryError, FileExistsError)):
+        parent = out
+        while parent and not os.path.exists(parent):
+            parent = os.path.dirname(parent)
+        if parent and not os.path.isdir(parent):
+            return f"{parent} is a file, not a folder"
+    return f"{what}: {where}" if where else what
+
+
 def _check_output(out: str, path: str, force: bool):
     """A fresh run may write ``out/run.h5``: refuse a file in place of the folder, a folder in
     place of the run file, and an existing run file without force."""
@@ -165,9 +220,9 @@ def _plots(path: str, plots: str, with_intruder: bool, log):
     log(f"plots            {len(written)} PNG files in {plots}")
 
 
-def _ensure_prepared_bed(scene_path: str, overrides, arch: str, threads, unsafe: bool, log):
-    """With particles.prepare, make sure its bed is in the cache (prepared here when not)."""
-    dry = load_scene(scene_path, overrides, place=False, unsafe=unsafe)
+def _ensure_prepared_bed(scene_path: str, dry, arch: str, threads, log):
+    """With particles.prepare, make sure its bed is in the cache (prepared here when not);
+    dry: the scene loaded without placing its beads."""
     prep = dry.data["particles"].get("prepare")
     if prep:
         ensure_bed(bedcache.resolve(prep, os.path.dirname(scene_path)), arch=arch, threads=threads, log=log)

@@ -87,6 +87,7 @@ import time
 from dataclasses import dataclass, field
 
 from .errors import SceneError, Terminated, UsageError
+from .output.lock import FolderLock
 
 # Columns of summary.csv that measure the machine, not the physics: leave them out when
 # comparing two sweeps (e.g. the same sweep run locally and on a cluster).
@@ -647,6 +648,17 @@ def sweep(target: str, params=(), sets=(), out: str | None = None, jobs: int = 1
     out_dir = out or os.path.join("runs", f"{scenes[0].name}_sweep")
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise UsageError(f"--out {out_dir}: exists and is not a folder")
+    from .runner import make_output_folder
+    make_output_folder(out_dir)  # creatable and writable, before anything runs
+    lock = FolderLock(out_dir, what="sweep")  # one sweep per folder (each point's run locks its own)
+    try:
+        return _run_sweep(spec, points, scenes, out_dir, jobs, scheduler, arch, threads, force, log)
+    finally:
+        lock.release()
+
+
+def _run_sweep(spec, points, scenes, out_dir, jobs, scheduler, arch, threads, force, log) -> int:
+    """sweep()'s work once its folder is checked and locked: plan, run, summarise."""
     plans, problems = [], []
     for p, sc in zip(points, scenes):
         action, note, problem = plan_point(sc, os.path.join(out_dir, p.folder, "run.h5"), force)

@@ -1,13 +1,15 @@
-"""What batch machines do to runs, through the real command line: SIGTERM.
+"""What batch machines do to runs, through the real command line: SIGTERM, two runs in one
+folder, bad output paths.
 
-Reference: a run stopped by SIGTERM and resumed equals one uninterrupted run of the same
-length bit for bit (CPU, one thread: the checkpoint holds the full state); the stop exits
-with the documented code (README: 143 SIGTERM) and no traceback; and the memory estimate of
-`dpib check` equals the bytes of every Taichi field and ndarray the model allocates, exactly
-(both are read from the same field tables).
+References: a run stopped by SIGTERM and resumed equals one uninterrupted run of the same
+length bit for bit (CPU, one thread: the checkpoint holds the full state); every refusal exits
+with the documented code (README: 2 bad input, nothing run; 143 SIGTERM) and no traceback;
+the memory estimate of `dpib check` equals the bytes of every Taichi field and ndarray the
+model allocates, exactly (both are read from the same field tables).
 """
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -73,12 +75,19 @@ def read_all(path):
 
 
 
-def test_sigterm_stops_at_a_checkpoint_and_resume_is_bit_for_bit(scene_file, tmp_path):
+def test_sigterm_stops_at_a_checkpoint_lock_refuses_a_second_run_and_resume_is_bit_for_bit(scene_file, tmp_path):
     """SIGTERM (what Slurm, PBS, Kubernetes send): exit 143, status "interrupted", checkpoint at the
-    stop; resumed to t_end the run equals an uninterrupted run to t_end bit for bit (every /series
-    column and the checkpoint)."""
+    stop; a second run into the folder meanwhile (with --force) is refused at once, exit 2, naming
+    the first run's pid, and the first goes on; after the first has ended its lock file stays
+    (its pid gone) and does not block the resume; resumed to t_end the run equals an uninterrupted
+    run to t_end bit for bit (every /series column and the checkpoint)."""
     out = tmp_path / "run"
     proc = start(scene_file, out)
+    second = dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--force", check=False)
+    assert second.returncode == 2, second.stderr
+    assert f"pid {proc.pid}" in second.stderr and "another run is using this folder" in second.stderr
+    assert "Traceback" not in second.stderr
+    assert proc.poll() is None  # the first run is not disturbed
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
@@ -88,6 +97,7 @@ def test_sigterm_stops_at_a_checkpoint_and_resume_is_bit_for_bit(scene_file, tmp
     assert attrs["status"] == "interrupted"
     stop = int(attrs["steps"])
     assert int(ck["step"]) == stop > 0
+    assert str(proc.pid) in (out / ".dpib.lock").read_text()  # left behind: must not block
     t_end = round(float(attrs["sim_time"]) + 0.003, 4)
     dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--resume",
          "--set", f"time.end={t_end}")
@@ -126,6 +136,24 @@ def test_sigterm_to_a_sweep_stops_its_points_and_the_rerun_resumes_them(scene_fi
     assert "interrupted: resume from its checkpoint" in p.stdout, p.stdout
     with h5py.File(run, "r") as f:
         assert f.attrs["status"] == "finished"
+
+
+def test_bad_output_paths_are_refused_before_any_compile(scene_file, tmp_path):
+    """--out under a regular file, or in a folder without write permission: exit 2 with the path
+    and the reason, no traceback."""
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    p = dpib("run", str(scene_file), "--out", str(blocker / "sub" / "out"), check=False)
+    assert p.returncode == 2, p.stderr
+    assert f"{blocker} is a file, not a folder" in p.stderr and "Traceback" not in p.stderr
+    p = dpib("sweep", str(scene_file), "--param", "contact.e_n=[0.5]", "--out", str(blocker / "sw"), check=False)
+    assert p.returncode == 2 and "is a file, not a folder" in p.stderr
+    if os.geteuid() != 0:  # root writes anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        p = dpib("run", str(scene_file), "--out", str(ro / "out"), check=False)
+        assert p.returncode == 2 and "permission denied" in p.stderr.lower(), p.stderr
 
 
 def test_memory_estimate_equals_what_the_model_allocates():
