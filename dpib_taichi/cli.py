@@ -13,7 +13,8 @@
 Running is :mod:`dpib_taichi.runner`'s (``run_scene``, ``prepare_bed``), plotting
 :mod:`dpib_taichi.analysis.plots`'s, sweeps :mod:`dpib_taichi.sweep`'s; nothing here but the
 arguments and the exit codes: 0 done, 2 bad input (scene, options, existing run, an output
-folder that cannot be written or is in use by another run), 3 the run failed a guard, 130 interrupted by Ctrl-C (SIGINT), 143 stopped by SIGTERM (both at a safe
+folder that cannot be written or is in use by another run), 3 the run failed (a guard, or
+writing its output), 130 interrupted by Ctrl-C (SIGINT), 143 stopped by SIGTERM (both at a safe
 point with a checkpoint written, or before stepping began with no new output).
 """
 from __future__ import annotations

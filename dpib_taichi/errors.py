@@ -38,3 +38,7 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM before stepping began (loading, compiling, preparing a bed) or in a sweep parent:
     handled where KeyboardInterrupt is (the same clean-up), exit code 143 (128 + 15)."""
 
+
+class OutputError(RunFailure):
+    """Writing the run's output failed (no space left, a write error): the run stops, the
+    previous complete run file and its checkpoint are kept. Exit code 3."""

@@ -9,13 +9,14 @@
 :func:`prepare_bed` runs a bed-preparation scene the same way and saves its settled bed.
 
 Before anything is compiled: the scene is validated, the output folder is created and written to once (a path under a file, read-only
-or without permission is refused), and it is locked for the life of the run (one run per folder:
-:mod:`dpib_taichi.output.lock`).
+or without permission is refused), it is locked for the life of the run (one run per folder:
+:mod:`dpib_taichi.output.lock`), and the run's estimated output must fit its disk
+(:mod:`dpib_taichi.output.space`).
 
 Outcomes other than a finished run are exceptions (:mod:`dpib_taichi.errors`), which the
 command line maps to its exit codes: SceneError and UsageError (bad input, nothing run),
-RunFailure (a guard stopped the run; the run file records why and keeps its last good
-checkpoint), Interrupted (Ctrl-C or SIGTERM stopped it at a safe point,
+RunFailure (a guard stopped the run, or OutputError: writing its output failed; the run file
+keeps its last good checkpoint), Interrupted (Ctrl-C or SIGTERM stopped it at a safe point,
 checkpoint written: ``resume=True`` continues it). A Ctrl-C before stepping begins (loading,
 compiling, preparing a bed) raises KeyboardInterrupt (a SIGTERM under the command line,
 errors.Terminated) and leaves any earlier run file as it was.
@@ -29,8 +30,9 @@ import sys
 import tempfile
 
 from . import __version__, bedcache
-from .errors import Interrupted, UsageError
+from .errors import Interrupted, OutputError, UsageError
 from .output.lock import FolderLock
+from .output.space import check_room
 from .scene.load import derived_attrs, describe, load_scene
 
 
@@ -84,6 +86,7 @@ def _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, un
         print(f"warning: {w}", file=sys.stderr)
     if resume:
         ck, attrs = _checkpoint_for_resume(scene_path, sc, path, unsafe)
+    check_room(sc, out, path)
     from . import backend
     try:
         arch_used = backend.init(arch, sc.data["time"]["precision"], threads)
@@ -133,7 +136,11 @@ def _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, un
         f"{sim.wall_seconds:.2f} s stepping ({rate:.3g} particle-steps/s), "
         f"{sim.compile_seconds:.2f} s first step (compile)")
     if sc.data["output"]["plots"]:
-        _plots(path, os.path.join(out, "plots"), with_intruder=sc.has("intruder"), log=log)
+        try:
+            _plots(path, os.path.join(out, "plots"), with_intruder=sc.has("intruder"), log=log)
+        except OSError as exc:
+            raise OutputError(f"{(exc.strerror or str(exc)).lower()} writing the plots of {path} "
+                              f"({exc.filename or os.path.join(out, 'plots')}); the run file is complete") from None
     return path
 
 

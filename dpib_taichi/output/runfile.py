@@ -5,6 +5,12 @@ sim_time, wall_seconds, compile_seconds, status, derived quantities),
 ``/series/*`` (one row per series interval), ``/snapshots/NNNNNN/`` (attribute
 ``time``; ``particles/position`` ...), ``/checkpoint/`` (full state to resume).
 
+Write failures (a full disk, a file size limit) are OutputError (exit 3): the copy is
+removed and ``run.h5`` stays as its last complete flush left it. A flush first checks the free
+space and the file size limit (cheap: statvfs, getrlimit), then writes the copy in a forked
+child (:func:`isolated`), so that an HDF5 write error cannot leave this process's HDF5 in a
+state that crashes it.
+
 Crash safety: between flushes the file is closed and complete. A flush copies
 the file, appends the buffered rows and snapshots and rewrites the checkpoint
 in the copy, fsyncs it and renames it over ``run.h5`` (atomic on POSIX). A run
@@ -15,12 +21,93 @@ file. The cost is one file copy per flush; checkpoints are rewritten in place
 from __future__ import annotations
 
 import os
+import re
+import resource
 import shutil
+import signal
 
 import h5py
 import numpy as np
 
+from ..errors import OutputError
+from .space import free_bytes
+
 SERIES_CHUNK = 256
+FLUSH_SLACK = 1 << 16  # bytes of HDF5 metadata a flush may add beyond its arrays
+WHY = "dpib-write-failed: "  # the line by which the writing child names its failure
+
+
+def _reason(exc: BaseException) -> str:
+    """The cause of a failed write in words: the errno's text (HDF5 reports it inside its
+    message as 'errno = N'), else the exception's own text."""
+    if isinstance(exc, WriteFailed):
+        return str(exc)
+    err = getattr(exc, "errno", None)
+    if not err:
+        m = re.search(r"errno = (\d+)", str(exc))
+        err = int(m.group(1)) if m else None
+    if err:
+        return os.strerror(err).lower()
+    return f"{type(exc).__name__}: {exc}"
+
+
+def isolated(work):
+    """Run ``work()`` (HDF5 writes) in a forked child process and wait for it; raise WriteFailed
+    with the reason when it fails in any way.
+
+    Why a child: after a failed write (a full disk, a file size limit) HDF5 keeps buffers it
+    cannot flush; it then reports errors at every later release of one of its objects and may
+    crash in the file's close or at the interpreter's end. In a child the parent's HDF5 never
+    sees the failure: the child ends with os._exit (no HDF5 shutdown), its stderr (HDF5's error
+    stack) goes to a pipe that the parent reads for the errno, and a crash is only the child's.
+    The child ignores SIGINT and SIGTERM (the parent decides when to stop)."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: nothing here may return or raise
+        code = 0
+        try:
+            os.close(r)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            os.dup2(w, 2)
+            work()
+        except BaseException as exc:  # noqa: BLE001 - reported to the parent
+            code = 1
+            try:
+                os.write(w, f"\n{WHY}{_reason(exc)}\n".encode(errors="replace"))
+            except BaseException:  # noqa: BLE001
+                pass
+        finally:
+            os._exit(code)
+    os.close(w)
+    chunks = []
+    while True:
+        try:
+            b = os.read(r, 65536)
+        except InterruptedError:
+            continue
+        if not b:
+            break
+        if sum(map(len, chunks)) < 1 << 20:
+            chunks.append(b)
+    os.close(r)
+    _, status = os.waitpid(pid, 0)
+    if status == 0:
+        return
+    text = b"".join(chunks).decode(errors="replace")
+    why = [ln[len(WHY):] for ln in text.splitlines() if ln.startswith(WHY)]
+    m = re.search(r"errno = (\d+)", text)
+    if m:
+        raise WriteFailed(os.strerror(int(m.group(1))).lower())
+    if why:
+        raise WriteFailed(why[-1])
+    sig = os.WTERMSIG(status) if os.WIFSIGNALED(status) else None
+    raise WriteFailed(f"the writing process died ({signal.Signals(sig).name})" if sig
+                      else f"the writing process failed (exit status {os.waitstatus_to_exitcode(status)})")
+
+
+class WriteFailed(OSError):
+    """A write of :func:`isolated` failed; its text is the reason."""
 
 
 def _fsync_dir(path: str):
@@ -43,6 +130,9 @@ class RunWriter:
         self.groups: dict[str, dict[str, list]] = {}
         self.snapshots: list[tuple[str, float, dict]] = []
         self.pending_create = dict(root_attrs or {}) if create else None
+        # bytes of the checkpoint this writer last wrote (rewritten in place: a flush grows the file
+        # only by what a larger one adds); None: not known, counted in full
+        self.checkpoint_bytes = None
 
     def _create(self, tmp: str):
         """The first flush makes the file: a run.h5 holds a checkpoint from its first flush on, except
@@ -66,11 +156,60 @@ class RunWriter:
         self.snapshots.append((f"{index:06d}", float(time), data))
 
     # ------------------------------------------------------------ flushing
+    def pending_bytes(self, checkpoint: dict | None = None) -> int:
+        """Bytes of the buffered rows and snapshots and of ``checkpoint`` (their arrays' nbytes)."""
+        total = sum(np.asarray(v).nbytes for cols in self.groups.values() for rows in cols.values() for v in rows)
+        total += sum(np.asarray(a).nbytes for _, _, data in self.snapshots for arrays in data.values()
+                     for a in arrays.values())
+        total += sum(np.asarray(v).nbytes for v in (checkpoint or {}).values())
+        return int(total)
+
     def flush(self, checkpoint: dict | None = None, attrs: dict | None = None):
+        """Write the buffered output (and ``checkpoint``, ``attrs``) by copy and rename.
+
+        Before it: the free space of the folder and the file size limit must hold the copy (the
+        file's size, the buffered bytes, what the checkpoint adds beyond the one it replaces in place
+        and FLUSH_SLACK for HDF5's metadata), else OutputError without writing anything. Any
+        error while writing (OSError or an HDF5 error: a full disk, a file size limit) removes the
+        copy and raises OutputError naming the reason and the time; run.h5 stays as the last
+        complete flush left it, and the buffered output stays buffered.
+        """
+        when = f" at t = {float(attrs['sim_time']):.6g} s" if attrs and "sim_time" in attrs else ""
         tmp = self.path + ".tmp"
+        have = os.path.getsize(self.path) if self.pending_create is None and os.path.exists(self.path) else 0
+        ck = self.pending_bytes(checkpoint) - self.pending_bytes()
+        grows = ck if self.checkpoint_bytes is None else max(0, ck - self.checkpoint_bytes)
+        need = have + self.pending_bytes() + grows + FLUSH_SLACK
+        free = free_bytes(os.path.dirname(os.path.abspath(self.path)))
+        if free is not None and need > free:
+            raise OutputError(f"no space left on device writing {self.path}{when}: the flush needs about "
+                              f"{need / 2**20:.4g} MiB, the disk has {free / 2**20:.4g} MiB free; the run file "
+                              "keeps its last complete flush (--resume continues from its checkpoint once "
+                              "there is room)")
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        if limit != resource.RLIM_INFINITY and need > limit:
+            raise OutputError(f"file too large writing {self.path}{when}: the flush needs a file of about "
+                              f"{need / 2**20:.4g} MiB, beyond this process's file size limit (ulimit -f) of "
+                              f"{limit / 2**20:.4g} MiB; the run file keeps its last complete flush")
+        try:
+            isolated(lambda: self._write(tmp, checkpoint, attrs))
+            self._commit(tmp)
+        except OSError as exc:
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
+            raise OutputError(f"{_reason(exc)} writing {self.path}{when}; the run file keeps its last "
+                              "complete flush (--resume continues from its checkpoint)") from None
+        self.pending_create = None
+        if checkpoint is not None:
+            self.checkpoint_bytes = ck
+        self.groups = {}
+        self.snapshots = []
+
+    def _write(self, tmp: str, checkpoint: dict | None, attrs: dict | None):
         if self.pending_create is not None:
             self._create(tmp)
-            self.pending_create = None
         else:
             shutil.copyfile(self.path, tmp)
         with h5py.File(tmp, "r+") as f:
@@ -108,9 +247,6 @@ class RunWriter:
                         g.create_dataset(k, data=v)
             for k, v in (attrs or {}).items():
                 f.attrs[k] = v
-        self._commit(tmp)
-        self.groups = {}
-        self.snapshots = []
 
     def _commit(self, tmp: str):
         with open(tmp, "rb+") as fh:
@@ -138,6 +274,21 @@ def truncate_after(path: str, time: float, step: int | None = None, series_steps
     resumed run has exactly the rows of an uninterrupted one.
     """
     tmp = path + ".tmp"
+    try:
+        isolated(lambda: _truncate(path, tmp, time, step, series_steps, snapshot_steps))
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise OutputError(f"{_reason(exc)} writing {path} (cutting it back to its checkpoint for "
+                          "--resume); the run file is as it was") from None
+
+
+def _truncate(path, tmp, time, step, series_steps, snapshot_steps):
     shutil.copyfile(path, tmp)
     with h5py.File(tmp, "r+") as f:
         for gname in list(f.keys()):
@@ -157,6 +308,3 @@ def truncate_after(path: str, time: float, step: int | None = None, series_steps
                 off = (step is not None and snapshot_steps and int(name) == step and step % snapshot_steps)
                 if late or off:
                     del f["snapshots"][name]
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)

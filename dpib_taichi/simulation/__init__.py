@@ -19,7 +19,7 @@ import time as _time
 
 import numpy as np
 
-from ..errors import RunFailure
+from ..errors import OutputError, RunFailure
 from ..physics.dem.guards import (BIG, F_ESCAPE, F_INTRUDER, F_NAN, F_NEIGHBOURS, F_OVERFLOW, F_OVERLAP,
                                   I_ESCAPE, I_NAN)
 
@@ -294,6 +294,26 @@ class Simulation:
         self.writer.flush(self.checkpoint() if with_checkpoint else None, self._status_attrs(status))
         self.last_flush_wall = _time.perf_counter()
 
+    def _record_failure(self, exc: RunFailure):
+        """Write the failure into the run file (rows up to it; the checkpoint left as it was).
+        When writing is what failed (OutputError) this is tried once and may fail too: the run
+        file then stays as its last complete flush left it (status "running", resumable)."""
+        if self.writer is None:
+            return
+        try:
+            self.writer.flush(None, self._status_attrs(f"failed: {exc}"))
+        except OutputError:
+            if not isinstance(exc, OutputError):
+                raise
+
+    def _hook(self, h):
+        """One scheduled reader (e.g. a frame of the live renderer); a write error is OutputError."""
+        try:
+            h(self)
+        except OSError as exc:
+            raise OutputError(f"{(exc.strerror or str(exc)).lower()} writing "
+                              f"{exc.filename or 'the output'} at t = {self.model.time:.6g} s") from None
+
     def run(self, fresh: bool = True) -> str:
         """Run to the end; returns the final status. Raises RunFailure after recording it."""
         def on_signal(signum, frame):
@@ -322,14 +342,14 @@ class Simulation:
                 self.guard()
             except RunFailure as exc:  # the initial state: the file records it (there is no checkpoint)
                 self.writer.add_snapshot(0, m.time, self.snapshot())
-                self.writer.flush(None, self._status_attrs(f"failed: {exc}"))
+                self._record_failure(exc)
                 raise
             self._rows()
             self.writer.add_snapshot(0, m.time, self.snapshot())
             self.flush()
         if fresh:
             for h in self.hooks:
-                h(self)
+                self._hook(h)
         t_start = _time.perf_counter()
         first = True
         bar = _ProgressBar(m.step_index, self.end_steps) if self.progress else None
@@ -359,7 +379,7 @@ class Simulation:
                 for h in self.hooks:
                     if s % h.every_steps == 0 or s == self.end_steps:
                         t_h = _time.perf_counter()
-                        h(self)
+                        self._hook(h)
                         self.hook_seconds += _time.perf_counter() - t_h
                 if self.interrupted:
                     self.log(f"\ninterrupted ({signal.Signals(self.stop_signal).name}) at step {s}, "
@@ -370,8 +390,7 @@ class Simulation:
                     bar.update(s, m.time)
         except RunFailure as exc:
             self.wall_seconds = _time.perf_counter() - t_start - self.compile_seconds - self.hook_seconds
-            if self.writer is not None:  # rows up to the failure, checkpoint left as it was
-                self.writer.flush(None, self._status_attrs(f"failed: {exc}"))
+            self._record_failure(exc)
             raise
         finally:
             if bar is not None:

@@ -1,11 +1,11 @@
-"""What batch machines do to runs, through the real command line: SIGTERM, two runs in one
-folder, bad output paths.
+"""What batch machines do to runs, through the real command line: SIGTERM, a full disk, two runs
+in one folder, bad output paths.
 
 References: a run stopped by SIGTERM and resumed equals one uninterrupted run of the same
 length bit for bit (CPU, one thread: the checkpoint holds the full state); every refusal exits
-with the documented code (README: 2 bad input, nothing run; 143 SIGTERM) and no traceback;
-the memory estimate of `dpib check` equals the bytes of every Taichi field and ndarray the
-model allocates, exactly (both are read from the same field tables).
+with the documented code (README: 2 bad input, nothing run; 3 the run failed; 143 SIGTERM)
+and no traceback; the memory estimate of `dpib check` equals the bytes of every Taichi field
+and ndarray the model allocates, exactly (both are read from the same field tables).
 """
 from __future__ import annotations
 
@@ -136,6 +136,86 @@ def test_sigterm_to_a_sweep_stops_its_points_and_the_rerun_resumes_them(scene_fi
     assert "interrupted: resume from its checkpoint" in p.stdout, p.stdout
     with h5py.File(run, "r") as f:
         assert f.attrs["status"] == "finished"
+
+
+def test_a_write_failure_is_a_run_failure_with_the_reason_and_the_run_file_resumes(scene_file, tmp_path):
+    """Writes that fail (a file size limit, ulimit -f, set in the child with SIGXFSZ ignored, so
+    writes fail with EFBIG as on a full disk they fail with ENOSPC; no root needed): exit 3, the
+    reason and the time in the message, no traceback and no crash; the run file stays readable
+    with its last checkpoint, and --resume (without the limit) finishes the run."""
+    out = tmp_path / "full"
+    code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (600000, 600000)); "
+            "from dpib_taichi.cli import main; sys.exit(main(sys.argv[1:]))")
+    args = ["run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--set", "time.end=0.02",
+            "--set", "output.snapshot_interval=0.001"]
+    p = subprocess.run([sys.executable, "-c", code, *args], env=child_env(), capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 3, p.stderr
+    assert "file too large writing" in p.stderr and "at t = " in p.stderr
+    assert "Traceback" not in p.stderr
+    with h5py.File(out / "run.h5", "r") as f:
+        assert "checkpoint" in f and int(f["checkpoint/step"][()]) >= 0
+        assert f.attrs["status"] in ("running",) or str(f.attrs["status"]).startswith("failed: file too large")
+    assert not (out / "run.h5.tmp").exists()
+    dpib(*args, "--resume")
+    with h5py.File(out / "run.h5", "r") as f:
+        assert f.attrs["status"] == "finished"
+
+
+def test_a_failed_write_in_the_writing_process_keeps_the_run_file(tmp_path, monkeypatch):
+    """The flush's HDF5 writes run in a child process: an error there (ENOSPC), or the child dying
+    (killed, as HDF5 may crash after write errors), is an OutputError naming the reason; run.h5 is left
+    as the previous flush wrote it and the copy is removed. No Taichi in this test."""
+    from dpib_taichi.errors import OutputError
+    from dpib_taichi.output import runfile
+    path = str(tmp_path / "run.h5")
+    w = runfile.RunWriter(path, dict(scene="x"))
+    w.add_row("series", dict(time=0.0, step=0))
+    w.flush(dict(x=np.zeros((4, 3))), dict(sim_time=0.0))
+    before = open(path, "rb").read()
+
+    def enospc(*a):
+        raise OSError(28, "No space left on device")
+
+    def crash(*a):  # (SIGKILL, not SIGSEGV: the test runner's fault handler would report the latter)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    for bad, reason in ((enospc, "no space left on device"), (crash, r"died \(SIGKILL\)")):
+        monkeypatch.setattr(runfile.RunWriter, "_write", bad)
+        w.add_row("series", dict(time=1.0, step=1))
+        with pytest.raises(OutputError, match=reason) as exc:
+            w.flush(dict(x=np.ones((4, 3))), dict(sim_time=1.0))
+        assert "at t = 1 s" in str(exc.value)
+        assert open(path, "rb").read() == before
+        assert not os.path.exists(path + ".tmp")
+    monkeypatch.undo()
+    w.flush(dict(x=np.ones((4, 3))), dict(sim_time=1.0))  # the buffered rows are still there
+    with h5py.File(path, "r") as f:
+        assert list(f["series/step"][()]) == [0, 1, 1]
+
+
+def test_no_room_for_the_flush_or_the_run_is_refused_naming_both_figures(scene_file, tmp_path, monkeypatch):
+    """Free space (statvfs) below what a flush needs: OutputError before anything is written; below
+    the run's estimated output (output.space): refused at start, exit 2, naming both figures."""
+    from dpib_taichi.errors import OutputError
+    from dpib_taichi.output import runfile, space
+    path = str(tmp_path / "run.h5")
+    w = runfile.RunWriter(path, dict(scene="x"))
+    monkeypatch.setattr(runfile, "free_bytes", lambda folder: 1000)
+    w.add_row("series", dict(time=0.0, step=0))
+    with pytest.raises(OutputError, match="no space left on device writing .* MiB free"):
+        w.flush(None, dict(sim_time=0.0))
+    assert not os.path.exists(path) and not os.path.exists(path + ".tmp")
+    from dpib_taichi.scene.load import load_scene
+    sc = load_scene(str(scene_file), place=False)
+    est = space.output_bytes(sc)
+    # 300 beads, 201 snapshots of 10 f64 each, twice the file at a flush
+    assert est["peak"] == 2 * est["run_file"] and est["run_file"] > 201 * 300 * 80
+    monkeypatch.setattr(space, "free_bytes", lambda folder: est["total"] // 2)
+    from dpib_taichi.errors import UsageError
+    with pytest.raises(UsageError, match=r"needs about .* MiB .* but the disk has .* MiB free"):
+        space.check_room(sc, str(tmp_path), path)
 
 
 def test_bad_output_paths_are_refused_before_any_compile(scene_file, tmp_path):

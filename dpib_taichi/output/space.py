@@ -1,0 +1,87 @@
+"""Disk space of a run's output: the estimate of what a run writes, the free space of a folder,
+and the refusal of a run whose output cannot fit.
+
+Estimate (bytes), from the scene's schedules (scene.derived) and its sizes:
+
+    run file  = snapshots * (10 n + 5 c_gas) r            (position, velocity, angular velocity,
+                                                           radius per bead; voidage, pressure and
+                                                           the 3 velocity components per gas cell)
+              + rows * 16 * 8                             (/series: at most 16 columns of 8 bytes)
+              + n (38 + 4 S) r' + 8 n + 4 S n             (the checkpoint: x v w f t vp wp wall_dt,
+                                                           radius mass, f_ext, int_dt; pid hist_n;
+                                                           hist_pid and hist_dt, S slots)
+              + 6 c_gas r                                 (the checkpoint's gas fields)
+    peak      = 2 run file                                (a flush copies the file, then renames)
+    frames    = frames * W H 3                            (PNG frames, at most their raw RGB size)
+    video     = frames / 10                               (the MP4 of the frames)
+
+with n beads, c_gas gas cells, r the bytes of a real (8 for f64, 4 for f32), S the history
+slots, snapshots = floor(S_end / s_snap) + 1 + (1 when the end is off the schedule) and rows
+alike. The free space is statvfs's f_bavail * f_frsize (what an unprivileged process may use).
+"""
+from __future__ import annotations
+
+import os
+
+from ..errors import UsageError
+
+MiB = 2 ** 20
+
+
+def _scheduled(end_steps: int, every: int) -> int:
+    """Outputs of a schedule over end_steps steps: step 0, each multiple, and an off-schedule end."""
+    return end_steps // every + 1 + (1 if end_steps % every else 0)
+
+
+def output_bytes(scene) -> dict:
+    """{'run_file', 'peak', 'frames', 'total'}: the estimate of the module docstring (bytes);
+    total = peak + frames (with the video)."""
+    d, dd = scene.data, scene.derived
+    n = int(dd["n_beads"])
+    r = 8 if d["time"]["precision"] == "f64" else 4
+    S = int(d["contact"]["slots"])
+    cells = 1
+    if "fluid" in d:
+        for c in d["fluid"]["cells"]:
+            cells *= int(c)
+    else:
+        cells = 0
+    end = int(dd["end_steps"])
+    snaps = _scheduled(end, int(dd["snapshot_steps"]))
+    rows = _scheduled(end, int(dd["series_steps"]))
+    run_file = (snaps * (10 * n + 5 * cells) * r + rows * 16 * 8
+                + n * (38 + 4 * S) * r + 8 * n + 4 * S * n + 6 * cells * r)
+    frames = 0
+    if "render" in d:
+        from ..render.live import render_steps
+        k = _scheduled(end, render_steps(scene))
+        frames = k * d["render"]["width"] * d["render"]["height"] * 3
+        frames += frames // 10
+    return dict(run_file=run_file, peak=2 * run_file, frames=frames, total=2 * run_file + frames)
+
+
+def free_bytes(folder: str) -> int | None:
+    """Bytes free for this process in the file system of ``folder`` (None when it cannot be told)."""
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return None
+    return int(st.f_bavail) * int(st.f_frsize)
+
+
+def check_room(scene, folder: str, run_path: str):
+    """Refuse (UsageError, exit 2) a run whose estimated output exceeds the free space of
+    ``folder``; a run file that the run continues or replaces counts as room already taken."""
+    free = free_bytes(folder)
+    if free is None:
+        return
+    est = output_bytes(scene)
+    have = os.path.getsize(run_path) if os.path.isfile(run_path) else 0
+    need = est["total"] - have
+    if need > free:
+        parts = f"a run file of about {est['run_file'] / MiB:.4g} MiB, twice that at a flush (copy and rename)"
+        if est["frames"]:
+            parts += f", frames and video up to {est['frames'] / MiB:.4g} MiB"
+        raise UsageError(f"--out {folder}: the run's output needs about {need / MiB:.4g} MiB ({parts}) but "
+                         f"the disk has {free / MiB:.4g} MiB free; free space, choose another --out, or "
+                         "write less (output.snapshot_interval, time.end, render.interval)")
