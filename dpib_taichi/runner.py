@@ -8,7 +8,8 @@
 ``resume=True``), steps it to the scene's end and draws the plots the scene asks for.
 :func:`prepare_bed` runs a bed-preparation scene the same way and saves its settled bed.
 
-Before anything is compiled: the scene is validated, the output folder is created and written to once (a path under a file, read-only
+Before anything is compiled: the scene is validated (sizes the machine cannot hold
+included), the output folder is created and written to once (a path under a file, read-only
 or without permission is refused), it is locked for the life of the run (one run per folder:
 :mod:`dpib_taichi.output.lock`), and the run's estimated output must fit its disk
 (:mod:`dpib_taichi.output.space`).
@@ -56,6 +57,7 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
     if resume and force:
         raise UsageError("--resume and --force exclude each other")
     dry = load_scene(scene_path, overrides, place=False, unsafe=unsafe)  # every check but the placement
+    _check_gpu_memory(dry, arch)
     out = out or os.path.join("runs", dry.name)
     path = os.path.join(out, "run.h5")
     if resume and not os.path.exists(path):
@@ -166,6 +168,18 @@ def _checkpoint_for_resume(scene_path: str, sc, path: str, unsafe: bool):
         raise UsageError(f"--resume: the scene differs from the one {path} was run with "
                          "(only time.end may change on resume)")
     return ck, attrs
+
+
+def _check_gpu_memory(sc, arch: str):
+    """For a GPU arch, the scene's memory estimate must fit the GPU (machine.gpu_memory; not
+    checked where the GPU's memory cannot be told): UsageError (exit 2) naming both."""
+    from .machine import gpu_memory
+    gpu = gpu_memory(arch)
+    need = int(sc.derived["memory_bytes"])
+    if gpu is not None and need > gpu[0]:
+        raise UsageError(f"--arch {arch}: the scene needs about {need / 2**30:.4g} GiB of memory, more than "
+                         f"{gpu[1]} ({gpu[0] / 2**30:.4g} GiB); use fewer beads (particles.count, fill_height, "
+                         "positions or from), fewer fluid.cells, time.precision = \"f32\", or --arch cpu")
 
 
 def make_output_folder(out: str):

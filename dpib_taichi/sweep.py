@@ -291,8 +291,11 @@ def make_points(spec: SweepSpec) -> list:
     return points
 
 
-def validate_points(spec: SweepSpec, points: list) -> list:
+def validate_points(spec: SweepSpec, points: list, limits: bool = True) -> list:
     """Load (``place=False``) and validate every point's scene; returns the Scenes.
+
+    limits: the memory estimates must fit this machine (False for points that run on a Dask
+    cluster: there each point's ``dpib run`` checks its own machine).
 
     Raises one SceneError listing every problem; a problem that every point shares (a bad
     key, a bad ``--set``) is listed once, one that only some points have names them.
@@ -301,7 +304,7 @@ def validate_points(spec: SweepSpec, points: list) -> list:
     scenes, found = [], {}
     for p in points:
         try:
-            scenes.append(load_scene(spec.scene, p.overrides, place=False))
+            scenes.append(load_scene(spec.scene, p.overrides, place=False, limits=limits))
         except SceneError as exc:
             scenes.append(None)
             for prob in exc.problems:
@@ -644,7 +647,7 @@ def sweep(target: str, params=(), sets=(), out: str | None = None, jobs: int = 1
         raise UsageError(f"--threads {threads}: must be at least 1")
     spec = build_spec(target, params, sets)
     points = make_points(spec)
-    scenes = validate_points(spec, points)
+    scenes = validate_points(spec, points, limits=scheduler is None)
     out_dir = out or os.path.join("runs", f"{scenes[0].name}_sweep")
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise UsageError(f"--out {out_dir}: exists and is not a folder")

@@ -17,7 +17,7 @@ import math
 import os
 
 from ..errors import SceneError
-from ..physics.dem.constants import LIST_MARGIN, cell_reach
+from ..physics.dem.constants import LIST_MARGIN, PAIRS_PER_BEAD, cell_reach
 from . import beads as bead_sources
 from . import numerics, rules, schema, toml_text
 from .beads import read_beads
@@ -25,22 +25,29 @@ from .files import apply_overrides, parse_override  # noqa: F401  (part of the i
 from .files import parse, read_text, resolve_extends
 from .numerics import F32_MIN_TOLERANCE, IB_MIN_D_OVER_H, MIN_STEPS_PER_COLLISION, f32_min_tolerance  # noqa: F401
 from .report import MEASURED_COUPLED_THROUGHPUT, MEASURED_THROUGHPUT, derived_attrs, describe  # noqa: F401
-from .report import memory_bytes
+from .report import memory_bytes, memory_parts
 from .types import Beads, Scene
+
+DENSEST = math.pi / math.sqrt(18.0)  # the densest packing of equal spheres (Kepler, Hales)
+MAX_BEADS = (2 ** 31 - 1) // PAIRS_PER_BEAD  # the pair store's 32-bit indices
 
 __all__ = ["Beads", "Scene", "apply_overrides", "derived_attrs", "describe", "load_scene", "parse_override",
            "read_beads"]
 
 
 def load_scene(path: str | None = None, overrides=(), text: str | None = None,
-               name: str | None = None, place: bool = True, unsafe: bool = False) -> Scene:
+               name: str | None = None, place: bool = True, unsafe: bool = False,
+               limits: bool = True) -> Scene:
     """Read, override, validate and derive; raises SceneError listing every problem.
 
     text: the scene's TOML instead of reading ``path`` (``path`` still places its relative
     paths: extends, particles.prepare, particles.from).
     unsafe: the stability limits of the DEM step (t_c/8, dem_steps_per_collision >= 8) become
     warnings in ``scene.warnings`` instead of refusals (``dpib run --unsafe``: for testing the
-    run-time guards; the result is not to be trusted)."""
+    run-time guards; the result is not to be trusted).
+    limits: the memory estimate must fit this machine's memory (:mod:`dpib_taichi.machine`);
+    False where the scene runs elsewhere (a sweep on a Dask cluster). The bead count must fit
+    the box and the DEM's 32-bit indices either way; both are checked before any bead is placed."""
     source = path
     if text is None:
         if path is None:
@@ -56,7 +63,7 @@ def load_scene(path: str | None = None, overrides=(), text: str | None = None,
     if name is None:
         name = norm.get("name") or (os.path.splitext(os.path.basename(path))[0] if path else "scene")
     scene = Scene(name=name, data=norm, text="", source=source)
-    problems, inherited = _derive(scene, place, unsafe)
+    problems, inherited = _derive(scene, place, unsafe, limits)
     if problems:
         raise SceneError(problems, source)
     for dotted, value in inherited.items():  # the scene as run names what it took from the bed
@@ -76,7 +83,51 @@ def _no_bead_size(box) -> float:
     return min(box) / (4.0 * (1.0 + LIST_MARGIN))
 
 
-def _derive(scene: Scene, place: bool, unsafe: bool) -> tuple[list[str], dict]:
+def _neighbour_cells(box, d_min: float | None, d_max: float | None) -> list:
+    """The DEM's binning cells along x, y, z: the box over the cell reach (at least 1)."""
+    if d_max is None:
+        d_min = d_max = _no_bead_size(box)
+    return [max(1, int(box[i] // cell_reach(d_max, d_min))) for i in range(3)]
+
+
+def _size_problems(d: dict, way: str, src, limits: bool) -> list[str]:
+    """Sizes this scene cannot have, from its bead count before any bead is placed: more beads
+    than the box holds at the densest packing of spheres of the smallest diameter (pi/sqrt(18)
+    = 0.7405 of its volume), than the DEM's 32-bit pair store indexes (MAX_BEADS), and (with
+    limits) a memory estimate above this machine's memory."""
+    n = src.beads.n if src.beads is not None else src.n
+    keys = {"count": "particles.count", "fill_height": "particles.fill_height", "positions": "particles.positions",
+            "from": "particles.from", "prepare": "particles.prepare"}.get(way, f"particles.{way}")
+    box = d["domain"]["size"]
+    if n and src.d_min:
+        v_box = box[0] * box[1] * box[2]
+        v_beads = n * math.pi / 6.0 * src.d_min ** 3
+        if v_beads > DENSEST * v_box:
+            return [f"{keys}: the box cannot hold the beads: {n} beads of at least {src.d_min:g} m are "
+                    f"{v_beads:.4g} m^3 of spheres, more than the densest packing fits in domain.size's "
+                    f"{v_box:.4g} m^3 ({DENSEST:.4f} of it); use fewer beads or a larger domain.size"]
+    problems = []
+    from ..machine import memory_limit
+    lim = memory_limit() if limits else None
+    if lim is not None:
+        parts = memory_parts(d, n, _neighbour_cells(box, src.d_min, src.d_max))
+        need = sum(parts.values())
+        if need > lim[0]:
+            fix = [f"fewer beads ({keys})"] + (["fewer fluid.cells"] if "fluid" in d else []) \
+                + ([f"a lower contact.slots ({d['contact']['slots']} now)"] if d["contact"]["slots"] > 8 else []) \
+                + (['time.precision = "f32" (half the bytes of every real)'] if d["time"]["precision"] == "f64"
+                   else [])
+            problems.append(f"{keys}: {n} beads need about {need / 2**30:.4g} GiB of memory ("
+                            + ", ".join(f"{k} {v / 2**30:.4g} GiB" for k, v in parts.items())
+                            + f"), more than {lim[1]} ({lim[0] / 2**30:.4g} GiB); use {', '.join(fix)}, or a "
+                            "machine with more memory")
+    if n > MAX_BEADS:
+        problems.append(f"{keys}: {n} beads; the DEM indexes its pair store ({PAIRS_PER_BEAD} pairs a bead) with "
+                        f"32-bit integers: at most {MAX_BEADS} beads")
+    return problems
+
+
+def _derive(scene: Scene, place: bool, unsafe: bool, limits: bool = True) -> tuple[list[str], dict]:
     """Rules between sections, the initial bead set and the numerics, in order; stops at the
     first stage with problems (beads outside the box or cut by a wall are reported with the
     next stage's). Returns (problems, values taken from a bed).
@@ -92,6 +143,9 @@ def _derive(scene: Scene, place: bool, unsafe: bool) -> tuple[list[str], dict]:
     if problems:
         return problems, {}
     problems = rules.geometry(d, way, src.d_min, src.d_max)
+    if problems:
+        return problems, {}
+    problems = _size_problems(d, way, src, limits)  # before any bead is placed or field allocated
     if problems:
         return problems, {}
     problems = bead_sources.place(d, way, src, place)
@@ -143,7 +197,7 @@ def _derive(scene: Scene, place: bool, unsafe: bool) -> tuple[list[str], dict]:
             return problems, {}
     flow = numerics.flow_substeps(flow, dt) if flow is not None else {}
 
-    cells = [max(1, int(box[i] // cell_reach(d_max, d_min))) for i in range(3)]
+    cells = _neighbour_cells(box, d_min, d_max)
     memory = memory_bytes(d, n_beads, cells, flow.get("n_markers"))
     scene.beads = src.beads
     derived = dict(n_beads=n_beads, d_min=d_min, d_mean=d_mean, d_max=d_max,

@@ -1,5 +1,6 @@
 """What batch machines do to runs, through the real command line: SIGTERM, a full disk, two runs
-in one folder, bad output paths.
+in one folder, impossible sizes, bad output paths; and the memory estimate against what the
+model allocates.
 
 References: a run stopped by SIGTERM and resumed equals one uninterrupted run of the same
 length bit for bit (CPU, one thread: the checkpoint holds the full state); every refusal exits
@@ -54,7 +55,6 @@ def scene_file(tmp_path_factory):
     return path
 
 
-
 def start(scene_file, out, *extra):
     """`dpib run` in the background (one thread), once its run file exists (its first flush)."""
     proc = subprocess.Popen([sys.executable, "-m", "dpib_taichi", "run", str(scene_file), "--out", str(out),
@@ -72,7 +72,6 @@ def read_all(path):
         series = {k: np.asarray(v) for k, v in f["series"].items()}
         ck = {k: np.asarray(v) for k, v in f["checkpoint"].items()}
         return series, ck, dict(f.attrs)
-
 
 
 def test_sigterm_stops_at_a_checkpoint_lock_refuses_a_second_run_and_resume_is_bit_for_bit(scene_file, tmp_path):
@@ -216,6 +215,43 @@ def test_no_room_for_the_flush_or_the_run_is_refused_naming_both_figures(scene_f
     from dpib_taichi.errors import UsageError
     with pytest.raises(UsageError, match=r"needs about .* MiB .* but the disk has .* MiB free"):
         space.check_room(sc, str(tmp_path), path)
+
+
+def test_impossible_sizes_are_refused_at_load_in_about_a_second(tmp_path):
+    """2e9 beads in a 2 m box: exit 2 in well under the 120 s a placement would take, naming the
+    memory estimate, this machine's memory and the keys to change; 1e5 beads in a 1 mm box: more
+    than the densest packing holds. Nothing is written."""
+    huge = tmp_path / "huge.toml"
+    huge.write_text(SCENE.replace("count = 300", "count = 2000000000")
+                    .replace("size = [0.004, 0.004, 0.008]", "size = [2.0, 2.0, 2.0]"))
+    t0 = time.time()
+    p = dpib("run", str(huge), "--out", str(tmp_path / "out"), check=False)
+    assert time.time() - t0 < 30
+    assert p.returncode == 2, p.stderr
+    assert "GiB of memory" in p.stderr and "machine" in p.stderr and "particles.count" in p.stderr
+    assert "at most 134217727 beads" in p.stderr
+    assert "Traceback" not in p.stderr
+    assert not (tmp_path / "out").exists()
+    dense = tmp_path / "dense.toml"
+    dense.write_text(SCENE.replace("count = 300", "count = 100000")
+                     .replace("size = [0.004, 0.004, 0.008]", "size = [0.001, 0.001, 0.001]"))
+    p = dpib("check", str(dense), check=False)
+    assert p.returncode == 2 and "densest packing" in p.stderr and "domain.size" in p.stderr
+
+
+def test_the_memory_limit_names_the_estimate_the_limit_and_the_keys(monkeypatch):
+    """With a machine of 0.5 MiB (machine.memory_limit patched) a 300-bead scene (0.75 MiB) is refused
+    by the loader: the estimate, the limit and the keys to change are in the message."""
+    from dpib_taichi import machine
+    from dpib_taichi.errors import SceneError
+    from dpib_taichi.scene.load import load_scene
+    monkeypatch.setattr(machine, "memory_limit", lambda: (2 ** 19, "this machine's memory"))
+    with pytest.raises(SceneError) as exc:
+        load_scene(text=SCENE, place=False)
+    msg = str(exc.value)
+    assert "GiB of memory (DEM" in msg and "this machine's memory (0.0004883 GiB)" in msg
+    assert "particles.count" in msg and 'time.precision = "f32"' in msg
+    load_scene(text=SCENE, place=False, limits=False)  # a scene for another machine (a Dask sweep)
 
 
 def test_bad_output_paths_are_refused_before_any_compile(scene_file, tmp_path):
