@@ -296,6 +296,7 @@ def prepare_bed(scene: str, out: str | None = None, *, overrides=(), arch: str =
     import numpy as np
 
     from .analysis.bed import bed_report
+    from .output.runfile import isolated
     from .scene.toml_text import loads
     run = run_scene(scene, out, overrides=overrides, arch=arch, threads=threads, resume=resume,
                     force=force, quiet=quiet)
@@ -311,17 +312,28 @@ def prepare_bed(scene: str, out: str | None = None, *, overrides=(), arch: str =
     rep = bed_report(arrays["position"], arrays["radius"], box)
     bed = os.path.join(os.path.dirname(run), "bed.h5")
     tmp = bed + ".tmp"
-    with h5py.File(tmp, "w") as f:
-        s = f.create_group("snapshots/000000")
-        s.attrs["time"] = t_last
-        p = s.create_group("particles")
-        for k, v in arrays.items():
-            p.create_dataset(k, data=v)
-        f.attrs["scene"] = scene_text
-        f.attrs["source_run"] = os.path.abspath(run)
-        for k in ("beads", "bed_height", "flatness", "solid_fraction"):
-            f.attrs[k] = rep[k]
-    os.replace(tmp, bed)
+
+    def write():
+        with h5py.File(tmp, "w") as f:
+            s = f.create_group("snapshots/000000")
+            s.attrs["time"] = t_last
+            p = s.create_group("particles")
+            for k, v in arrays.items():
+                p.create_dataset(k, data=v)
+            f.attrs["scene"] = scene_text
+            f.attrs["source_run"] = os.path.abspath(run)
+            for k in ("beads", "bed_height", "flatness", "solid_fraction"):
+                f.attrs[k] = rep[k]
+
+    try:
+        isolated(write)  # as the run file's flushes: a failed HDF5 write cannot crash this process
+        os.replace(tmp, bed)
+    except OSError as exc:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise OutputError(f"{exc} writing the bed {bed}; its run file {run} is complete") from None
     v = np.linalg.norm(arrays["velocity"], axis=1)
     print(f"bed              {bed}: {rep['beads']} beads, surface at {rep['bed_height']:.5g} m, flat within "
           f"{rep['flatness']:.3g} m ({rep['flatness_in_diameters']:.2f} d), interior solid fraction "
