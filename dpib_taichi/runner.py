@@ -32,7 +32,7 @@ import tempfile
 
 from . import __version__, bedcache
 from .errors import Interrupted, OutputError, UsageError
-from .output.lock import FolderLock
+from .output.lock import FolderLock, held_by
 from .output.space import check_room
 from .scene.load import derived_attrs, describe, load_scene
 
@@ -220,6 +220,7 @@ def _check_output(out: str, path: str, force: bool):
     if os.path.isdir(path):
         raise UsageError(f"{path} is a folder, not a run file; refusing to replace it")
     if os.path.exists(path) and not force:
+        held_by(out)  # a live run there is named first
         raise UsageError(f"{path} exists; refusing to overwrite it (use --force to replace it, "
                          "--resume to continue it, or --out for another folder)")
 

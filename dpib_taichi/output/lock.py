@@ -32,6 +32,30 @@ def describe_holder(text: str) -> str:
     return f"pid {pid}, started at {start}" + (f" ({cmd})" if cmd else "")
 
 
+def _refusal(folder: str, what: str, text: str) -> UsageError:
+    return UsageError(f"--out {folder}: another {what} is using this folder ({describe_holder(text)}); one run "
+                      "per output folder: wait for it, stop it, or choose another --out")
+
+
+def held_by(folder: str, what: str = "run"):
+    """Raise the refusal of FolderLock when a live process holds the lock of ``folder``; creates
+    nothing (for the checks that refuse a run before its folder is touched)."""
+    try:
+        fd = os.open(os.path.join(folder, LOCK_NAME), os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise _refusal(folder, what, os.pread(fd, 4096, 0).decode("utf-8", "replace")) from None
+            return
+        fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
 class FolderLock:
     """The exclusive lock of one output folder (the folder must exist); release() or process end
     frees it."""
@@ -50,12 +74,10 @@ class FolderLock:
         except OSError as exc:
             if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 try:
-                    holder = describe_holder(os.pread(fd, 4096, 0).decode("utf-8", "replace"))
+                    text = os.pread(fd, 4096, 0).decode("utf-8", "replace")
                 finally:
                     os.close(fd)
-                raise UsageError(f"--out {folder}: another {what} is using this folder ({holder}); "
-                                 "one run per output folder: wait for it, stop it, or choose another "
-                                 "--out") from None
+                raise _refusal(folder, what, text) from None
             os.close(fd)  # no flock on this file system: run without the lock
             return
         self.fd = fd

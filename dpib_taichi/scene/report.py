@@ -36,9 +36,10 @@ def memory_parts(d: dict, n_beads: int, cells, n_markers: int | None = None) -> 
     """Bytes of each part a run allocates, {"DEM": ..., "intruder": ..., "gas": ...,
     "exchange": ..., "immersed boundary": ...} (the parts the scene has), from the field tables
     the parts allocate from (physics.layout): the DEM at the capacities model.build gives it
-    (dem_capacities), the gas on the CPU (a GPU run packs fewer multigrid levels: a few % of
-    the gas less). Taichi's own runtime (kernels, a few MB) and the host's copies during output
-    are not counted."""
+    (dem_capacities), the gas as the CPU allocates it (on a GPU the multigrid's packed copies
+    of its serial levels follow SERIAL_BELOW_GPU and the whole-solve arrays are left out:
+    fluid/layout.gas_bytes(cpu=False) counts that). Taichi's own runtime (its kernels) and the
+    host's copies of the state during output are not counted."""
     real = real_bytes(d["time"]["precision"])
     N, C = dem_capacities(n_beads, cells)
     fluid, intruder = "fluid" in d, "intruder" in d

@@ -76,16 +76,17 @@ def read_all(path):
 
 def test_sigterm_stops_at_a_checkpoint_lock_refuses_a_second_run_and_resume_is_bit_for_bit(scene_file, tmp_path):
     """SIGTERM (what Slurm, PBS, Kubernetes send): exit 143, status "interrupted", checkpoint at the
-    stop; a second run into the folder meanwhile (with --force) is refused at once, exit 2, naming
-    the first run's pid, and the first goes on; after the first has ended its lock file stays
+    stop; a second run into the folder meanwhile (with --force, without, with --resume) is refused
+    at once, exit 2, naming the first run's pid, and the first goes on; after the first has ended its lock file stays
     (its pid gone) and does not block the resume; resumed to t_end the run equals an uninterrupted
     run to t_end bit for bit (every /series column and the checkpoint)."""
     out = tmp_path / "run"
     proc = start(scene_file, out)
-    second = dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--force", check=False)
-    assert second.returncode == 2, second.stderr
-    assert f"pid {proc.pid}" in second.stderr and "another run is using this folder" in second.stderr
-    assert "Traceback" not in second.stderr
+    for extra in (["--force"], [], ["--resume"]):
+        second = dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", *extra, check=False)
+        assert second.returncode == 2, (extra, second.stderr)
+        assert f"pid {proc.pid}" in second.stderr and "another run is using this folder" in second.stderr, extra
+        assert "Traceback" not in second.stderr
     assert proc.poll() is None  # the first run is not disturbed
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
