@@ -86,7 +86,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from .errors import SceneError, Terminated, UsageError
+from .errors import OutputError, SceneError, Terminated, UsageError
 from .output.lock import FolderLock
 
 # Columns of summary.csv that measure the machine, not the physics: leave them out when
@@ -412,6 +412,14 @@ def run_point(task: dict) -> dict:
     last line of its output when it failed)). Top-level and plain-data in and out, so a
     thread here or a Dask worker elsewhere can run it.
     """
+    try:
+        return _run_point(task)
+    except OSError as exc:  # the point's folder or its sweep.log cannot be written (a full disk)
+        return dict(index=task["index"], returncode=-1, seconds=0.0,
+                    message=f"cannot write {exc.filename or task['folder']}: {(exc.strerror or str(exc)).lower()}")
+
+
+def _run_point(task: dict) -> dict:
     os.makedirs(task["folder"], exist_ok=True)
     log_path = os.path.join(task["folder"], LOG_NAME)
     cmd = point_command(task)
@@ -638,7 +646,7 @@ def sweep(target: str, params=(), sets=(), out: str | None = None, jobs: int = 1
     """``dpib sweep``: validate, plan, run the points, write summary.csv and plots.
 
     Returns the exit code (module docstring); raises SceneError / UsageError for bad input
-    before anything runs.
+    before anything runs, OutputError (exit 3) when the summary or its figures cannot be written.
     """
     log = (lambda *a, **k: None) if quiet else print
     if jobs < 1:
@@ -712,7 +720,11 @@ def _run_sweep(spec, points, scenes, out_dir, jobs, scheduler, arch, threads, fo
         interrupted = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
         log(f"\nsweep {'terminated (SIGTERM)' if isinstance(exc, Terminated) else 'interrupted'}: running "
             "points wrote their checkpoints; run the same command to resume")
-    rows, csv_path, plots = write_outputs(points, out_dir, results, log=log)
+    try:
+        rows, csv_path, plots = write_outputs(points, out_dir, results, log=log)
+    except OSError as exc:
+        raise OutputError(f"{(exc.strerror or str(exc)).lower()} writing the sweep's summary or plots "
+                          f"({exc.filename or out_dir}); the points' run files are as their runs left them") from None
     log(f"wrote {csv_path}")
     for q in plots:
         log(f"wrote {q}")
