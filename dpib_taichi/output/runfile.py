@@ -30,9 +30,8 @@ import h5py
 import numpy as np
 
 from ..errors import OutputError
-from .space import free_bytes
+from .space import SERIES_CHUNK, free_bytes
 
-SERIES_CHUNK = 256
 FLUSH_SLACK = 1 << 16  # bytes of HDF5 metadata a flush may add beyond its arrays
 WHY = "dpib-write-failed: "  # the line by which the writing child names its failure
 

@@ -3,13 +3,22 @@ and the refusal of a run whose output cannot fit.
 
 Estimate (bytes), from the scene's schedules (scene.derived) and its sizes:
 
-    run file  = snapshots * (10 n + 5 c_gas) r            (position, velocity, angular velocity,
+    run file  = snapshots * ((10 n + 5 c_gas) r + H)      (position, velocity, angular velocity,
                                                            radius per bead; voidage, pressure and
-                                                           the 3 velocity components per gas cell)
-              + rows * 16 * 8                             (/series: at most 16 columns of 8 bytes)
-              + n (38 + 4 S) r' + 8 n + 4 S n             (the checkpoint: x v w f t vp wp wall_dt,
-                                                           radius mass, f_ext, int_dt; pid hist_n;
-                                                           hist_pid and hist_dt, S slots)
+                                                           the 3 velocity components per gas cell;
+                                                           H = SNAPSHOT_HEADERS, the HDF5 object
+                                                           headers of a snapshot's groups and
+                                                           datasets)
+              + ceil(rows / C) C * 48 * 8                 (/series and /intruder: at most 48 columns
+                                                           of 8 bytes a row, in chunks of C =
+                                                           SERIES_CHUNK rows)
+              + FILE_HEADERS                              (root attributes: the scene and the derived
+                                                           quantities; the object headers of the
+                                                           series and checkpoint datasets)
+              + n (41 + 3 S + 3 g + 3 i) r + n (8 + 4 S)  (the checkpoint: x v w f t vp wp, wall_dt
+                                                           (6 walls), radius mass, hist_dt (S slots),
+                                                           f_ext (g = 1 with gas), int_dt (i = 1 with
+                                                           an intruder); pid, hist_n, hist_pid)
               + 6 c_gas r                                 (the checkpoint's gas fields)
     peak      = 2 run file                                (a flush copies the file, then renames)
     frames    = frames * W H 3                            (PNG frames, at most their raw RGB size)
@@ -26,6 +35,9 @@ import os
 from ..errors import UsageError
 
 MiB = 2 ** 20
+SNAPSHOT_HEADERS = 10 * 1024  # bytes of HDF5 metadata of one snapshot (2-3 groups, 4-9 datasets)
+FILE_HEADERS = 64 * 1024  # bytes of the root attributes and the series' and checkpoint's object headers
+SERIES_CHUNK = 256  # rows per chunk of a series dataset (output/runfile.py writes them so)
 
 
 def _scheduled(end_steps: int, every: int) -> int:
@@ -49,8 +61,10 @@ def output_bytes(scene) -> dict:
     end = int(dd["end_steps"])
     snaps = _scheduled(end, int(dd["snapshot_steps"]))
     rows = _scheduled(end, int(dd["series_steps"]))
-    run_file = (snaps * (10 * n + 5 * cells) * r + rows * 16 * 8
-                + n * (38 + 4 * S) * r + 8 * n + 4 * S * n + 6 * cells * r)
+    g, i = int("fluid" in d), int("intruder" in d)
+    rows = -(-rows // SERIES_CHUNK) * SERIES_CHUNK
+    run_file = (snaps * ((10 * n + 5 * cells) * r + SNAPSHOT_HEADERS) + rows * 48 * 8 + FILE_HEADERS
+                + n * (41 + 3 * S + 3 * g + 3 * i) * r + n * (8 + 4 * S) + 6 * cells * r)
     frames = 0
     if "render" in d:
         from ..render.live import render_steps

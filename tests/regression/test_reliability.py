@@ -110,6 +110,13 @@ def test_sigterm_stops_at_a_checkpoint_lock_refuses_a_second_run_and_resume_is_b
         assert np.array_equal(got[0][k], ref_got[0][k]), k
     for k in ref_got[1]:
         assert np.array_equal(got[1][k], ref_got[1][k]), k
+    # the estimate that `dpib run` checks against the free space (output/space.py) is of the file's
+    # size, on the safe side: at least the size, at most 25% more (HDF5 headers are estimated)
+    from dpib_taichi.output.space import output_bytes
+    from dpib_taichi.scene.load import load_scene
+    est = output_bytes(load_scene(str(scene_file), [f"time.end={t_end}"], place=False))["run_file"]
+    size = (ref / "run.h5").stat().st_size
+    assert size <= est <= 1.25 * size, (est, size)
 
 
 def test_sigterm_to_a_sweep_stops_its_points_and_the_rerun_resumes_them(scene_file, tmp_path):
