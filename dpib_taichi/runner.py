@@ -8,12 +8,19 @@
 ``resume=True``), steps it to the scene's end and draws the plots the scene asks for.
 :func:`prepare_bed` runs a bed-preparation scene the same way and saves its settled bed.
 
+Before anything is compiled: the scene is validated (sizes the machine cannot hold
+included), the output folder is created and written to once (a path under a file, read-only
+or without permission is refused), it is locked for the life of the run (one run per folder:
+:mod:`dpib_taichi.output.lock`), and the run's estimated output must fit its disk
+(:mod:`dpib_taichi.output.space`).
+
 Outcomes other than a finished run are exceptions (:mod:`dpib_taichi.errors`), which the
 command line maps to its exit codes: SceneError and UsageError (bad input, nothing run),
-RunFailure (a guard stopped the run; the run file records why and keeps its last good
-checkpoint), Interrupted (Ctrl-C stopped it at a safe point, checkpoint written: ``resume=True``
-continues it). A Ctrl-C before stepping begins (loading, compiling, preparing a bed) raises
-KeyboardInterrupt and leaves any earlier run file as it was.
+RunFailure (a guard stopped the run, or OutputError: writing its output failed; the run file
+keeps its last good checkpoint), Interrupted (Ctrl-C or SIGTERM stopped it at a safe point,
+checkpoint written: ``resume=True`` continues it). A Ctrl-C before stepping begins (loading,
+compiling, preparing a bed) raises KeyboardInterrupt (a SIGTERM under the command line,
+errors.Terminated) and leaves any earlier run file as it was.
 """
 from __future__ import annotations
 
@@ -24,7 +31,9 @@ import sys
 import tempfile
 
 from . import __version__, bedcache
-from .errors import Interrupted, UsageError
+from .errors import Interrupted, OutputError, UsageError
+from .output.lock import FolderLock, held_by
+from .output.space import check_room
 from .scene.load import derived_attrs, describe, load_scene
 
 
@@ -47,17 +56,39 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
     log = _quiet_log if quiet else print
     if resume and force:
         raise UsageError("--resume and --force exclude each other")
+    dry = load_scene(scene_path, overrides, place=False, unsafe=unsafe)  # every check but the placement
+    _check_gpu_memory(dry, arch)
+    out = out or os.path.join("runs", dry.name)
+    path = os.path.join(out, "run.h5")
+    if resume and not os.path.exists(path):
+        raise UsageError(f"--resume: no run file at {path}")
     if not resume:
-        _ensure_prepared_bed(scene_path, overrides, arch, threads, unsafe, log)
+        _check_output(out, path, force)
+    created = not os.path.exists(out)
+    make_output_folder(out)
+    lock = FolderLock(out)  # one run per folder, from here to the end of this call
+    try:
+        return _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, unsafe, quiet, log)
+    finally:
+        lock.release()
+        if created and os.listdir(out) == [os.path.basename(lock.path)]:  # refused before writing: no trace
+            try:
+                os.remove(lock.path)
+                os.rmdir(out)
+            except OSError:
+                pass
+
+
+def _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, unsafe, quiet, log) -> str:
+    """run_scene's work once the output folder is checked and locked."""
+    if not resume:
+        _ensure_prepared_bed(scene_path, dry, arch, threads, log)
     sc = load_scene(scene_path, overrides, place=not resume, unsafe=unsafe)
     for w in sc.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    out = out or os.path.join("runs", sc.name)
-    path = os.path.join(out, "run.h5")
     if resume:
         ck, attrs = _checkpoint_for_resume(scene_path, sc, path, unsafe)
-    else:
-        _check_output(out, path, force)
+    check_room(sc, out, path)
     from . import backend
     try:
         arch_used = backend.init(arch, sc.data["time"]["precision"], threads)
@@ -94,7 +125,6 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
         # the resumed scene's text (time.end may have changed), as late as can be
         writer.flush(None, dict(scene=sc.text, status="running"))
     else:  # (an old run.h5 under force is replaced at the first flush, not before)
-        os.makedirs(out, exist_ok=True)
         attrs = dict(scene=sc.text, version=__version__, taichi_version=".".join(map(str, ti.__version__)),
                      arch=arch_used, precision=sc.data["time"]["precision"],
                      threads=threads if threads else 0, steps=0, sim_time=0.0,
@@ -107,13 +137,17 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
         sim = Simulation(model, writer, quiet=quiet, hooks=hooks)
     if sim.run(fresh=not resume) == "interrupted":
         raise Interrupted(f"interrupted at step {model.step_index}, t = {model.time:.6g} s; "
-                          f"checkpoint written to {path}")
+                          f"checkpoint written to {path}", signum=sim.stop_signal)
     rate = model.dem.n[None] * max(model.step_index, 1) / max(sim.wall_seconds, 1e-9)
     log(f"finished: {model.step_index} steps, t = {model.time:.6g} s, "
         f"{sim.wall_seconds:.2f} s stepping ({rate:.3g} particle-steps/s), "
         f"{sim.compile_seconds:.2f} s first step (compile)")
     if sc.data["output"]["plots"]:
-        _plots(path, os.path.join(out, "plots"), with_intruder=sc.has("intruder"), log=log)
+        try:
+            _plots(path, os.path.join(out, "plots"), with_intruder=sc.has("intruder"), log=log)
+        except OSError as exc:
+            raise OutputError(f"{(exc.strerror or str(exc)).lower()} writing the plots of {path} "
+                              f"({exc.filename or os.path.join(out, 'plots')}); the run file is complete") from None
     return path
 
 
@@ -141,6 +175,48 @@ def _checkpoint_for_resume(scene_path: str, sc, path: str, unsafe: bool):
     return ck, attrs
 
 
+def _check_gpu_memory(sc, arch: str):
+    """For a GPU arch, the scene's memory estimate must fit the GPU (machine.gpu_memory; not
+    checked where the GPU's memory cannot be told): UsageError (exit 2) naming both."""
+    from .machine import gpu_memory
+    gpu = gpu_memory(arch)
+    need = int(sc.derived["memory_bytes"])
+    if gpu is not None and need > gpu[0]:
+        raise UsageError(f"--arch {arch}: the scene needs about {need / 2**30:.4g} GiB of memory, more than "
+                         f"{gpu[1]} ({gpu[0] / 2**30:.4g} GiB); use fewer beads (particles.count, fill_height, "
+                         "positions or from), fewer fluid.cells, time.precision = \"f32\", or --arch cpu")
+
+
+def make_output_folder(out: str):
+    """Create the output folder (and its parents) and make sure this process may write in it:
+    UsageError (exit 2) with the path and the reason otherwise, before anything is compiled."""
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create the output folder ({_why(exc, out)})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out}: cannot write in the output folder (permission denied)")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".dpib-write-test.", dir=out)
+        os.close(fd)
+        os.remove(probe)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write in the output folder ({_why(exc, out)})") from None
+
+
+def _why(exc: OSError, out: str) -> str:
+    """An OSError in words, naming the path at fault when it is not ``out`` itself."""
+    what = (exc.strerror or str(exc)).lower()
+    where = exc.filename if exc.filename and os.fspath(exc.filename) != out else None
+    if isinstance(exc, (NotADirectoryError, FileExistsError)):
+        parent = out
+        while parent and not os.path.exists(parent):
+            parent = os.path.dirname(parent)
+        if parent and not os.path.isdir(parent):
+            return f"{parent} is a file, not a folder"
+    return f"{what}: {where}" if where else what
+
+
 def _check_output(out: str, path: str, force: bool):
     """A fresh run may write ``out/run.h5``: refuse a file in place of the folder, a folder in
     place of the run file, and an existing run file without force."""
@@ -149,6 +225,7 @@ def _check_output(out: str, path: str, force: bool):
     if os.path.isdir(path):
         raise UsageError(f"{path} is a folder, not a run file; refusing to replace it")
     if os.path.exists(path) and not force:
+        held_by(out)  # a live run there is named first
         raise UsageError(f"{path} exists; refusing to overwrite it (use --force to replace it, "
                          "--resume to continue it, or --out for another folder)")
 
@@ -170,9 +247,9 @@ def _plots(path: str, plots: str, with_intruder: bool, log):
     log(f"plots            {len(written)} PNG files in {plots}")
 
 
-def _ensure_prepared_bed(scene_path: str, overrides, arch: str, threads, unsafe: bool, log):
-    """With particles.prepare, make sure its bed is in the cache (prepared here when not)."""
-    dry = load_scene(scene_path, overrides, place=False, unsafe=unsafe)
+def _ensure_prepared_bed(scene_path: str, dry, arch: str, threads, log):
+    """With particles.prepare, make sure its bed is in the cache (prepared here when not);
+    dry: the scene loaded without placing its beads."""
     prep = dry.data["particles"].get("prepare")
     if prep:
         ensure_bed(bedcache.resolve(prep, os.path.dirname(scene_path)), arch=arch, threads=threads, log=log)
@@ -225,6 +302,7 @@ def prepare_bed(scene: str, out: str | None = None, *, overrides=(), arch: str =
     import numpy as np
 
     from .analysis.bed import bed_report
+    from .output.runfile import isolated
     from .scene.toml_text import loads
     run = run_scene(scene, out, overrides=overrides, arch=arch, threads=threads, resume=resume,
                     force=force, quiet=quiet)
@@ -240,17 +318,28 @@ def prepare_bed(scene: str, out: str | None = None, *, overrides=(), arch: str =
     rep = bed_report(arrays["position"], arrays["radius"], box)
     bed = os.path.join(os.path.dirname(run), "bed.h5")
     tmp = bed + ".tmp"
-    with h5py.File(tmp, "w") as f:
-        s = f.create_group("snapshots/000000")
-        s.attrs["time"] = t_last
-        p = s.create_group("particles")
-        for k, v in arrays.items():
-            p.create_dataset(k, data=v)
-        f.attrs["scene"] = scene_text
-        f.attrs["source_run"] = os.path.abspath(run)
-        for k in ("beads", "bed_height", "flatness", "solid_fraction"):
-            f.attrs[k] = rep[k]
-    os.replace(tmp, bed)
+
+    def write():
+        with h5py.File(tmp, "w") as f:
+            s = f.create_group("snapshots/000000")
+            s.attrs["time"] = t_last
+            p = s.create_group("particles")
+            for k, v in arrays.items():
+                p.create_dataset(k, data=v)
+            f.attrs["scene"] = scene_text
+            f.attrs["source_run"] = os.path.abspath(run)
+            for k in ("beads", "bed_height", "flatness", "solid_fraction"):
+                f.attrs[k] = rep[k]
+
+    try:
+        isolated(write)  # as the run file's flushes: a failed HDF5 write cannot crash this process
+        os.replace(tmp, bed)
+    except OSError as exc:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise OutputError(f"{exc} writing the bed {bed}; its run file {run} is complete") from None
     v = np.linalg.norm(arrays["velocity"], axis=1)
     print(f"bed              {bed}: {rep['beads']} beads, surface at {rep['bed_height']:.5g} m, flat within "
           f"{rep['flatness']:.3g} m ({rep['flatness_in_diameters']:.2f} d), interior solid fraction "

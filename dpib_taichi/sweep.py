@@ -58,7 +58,8 @@ What it does, and why this way:
   ``DIR/plots``; with none, a note says so and no figure is drawn.
 - **Exit code.** 0 when every point is finished, 2 bad input (nothing run), 3 when any
   point is not finished at the end (each such point is reported; the others still ran),
-  130 interrupted (running points get SIGINT, write their checkpoint, and resume next time).
+  130 interrupted by Ctrl-C, 143 stopped by SIGTERM (the running points get the same signal,
+  write their checkpoint, and resume next time).
 
 Sweep spec file (TOML; ``scenes/paper/sweep.toml`` is one). Recognised by its top-level
 ``scene`` key, which a scene file never has::
@@ -85,13 +86,14 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from .errors import SceneError, UsageError
+from .errors import OutputError, SceneError, Terminated, UsageError
+from .output.lock import FolderLock
 
 # Columns of summary.csv that measure the machine, not the physics: leave them out when
 # comparing two sweeps (e.g. the same sweep run locally and on a cluster).
 TIMING_COLUMNS = ("wall_seconds", "compile_seconds")
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 130
+EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 2, 3, 130, 143
 SPEC_KEYS = ("scene", "set", "param")
 LOG_NAME = "sweep.log"
 MAX_FOLDER_CHARS = 96
@@ -289,8 +291,11 @@ def make_points(spec: SweepSpec) -> list:
     return points
 
 
-def validate_points(spec: SweepSpec, points: list) -> list:
+def validate_points(spec: SweepSpec, points: list, limits: bool = True) -> list:
     """Load (``place=False``) and validate every point's scene; returns the Scenes.
+
+    limits: the memory estimates must fit this machine (False for points that run on a Dask
+    cluster: there each point's ``dpib run`` checks its own machine).
 
     Raises one SceneError listing every problem; a problem that every point shares (a bad
     key, a bad ``--set``) is listed once, one that only some points have names them.
@@ -299,7 +304,7 @@ def validate_points(spec: SweepSpec, points: list) -> list:
     scenes, found = [], {}
     for p in points:
         try:
-            scenes.append(load_scene(spec.scene, p.overrides, place=False))
+            scenes.append(load_scene(spec.scene, p.overrides, place=False, limits=limits))
         except SceneError as exc:
             scenes.append(None)
             for prob in exc.problems:
@@ -407,6 +412,14 @@ def run_point(task: dict) -> dict:
     last line of its output when it failed)). Top-level and plain-data in and out, so a
     thread here or a Dask worker elsewhere can run it.
     """
+    try:
+        return _run_point(task)
+    except OSError as exc:  # the point's folder or its sweep.log cannot be written (a full disk)
+        return dict(index=task["index"], returncode=-1, seconds=0.0,
+                    message=f"cannot write {exc.filename or task['folder']}: {(exc.strerror or str(exc)).lower()}")
+
+
+def _run_point(task: dict) -> dict:
     os.makedirs(task["folder"], exist_ok=True)
     log_path = os.path.join(task["folder"], LOG_NAME)
     cmd = point_command(task)
@@ -452,12 +465,14 @@ def _last_line(path: str) -> str:
     return lines[-1][:300] if lines else ""
 
 
-def _interrupt_live():
+def _interrupt_live(signum: int = signal.SIGINT):
+    """Send ``signum`` (SIGINT or SIGTERM) to the running points: each stops at its next safe
+    point with a checkpoint (exit 130 or 143) and resumes when the sweep is run again."""
     with _live_lock:
         procs = list(_live)
     for p in procs:
         try:
-            p.send_signal(signal.SIGINT)
+            p.send_signal(signum)
         except OSError:
             pass
 
@@ -465,8 +480,9 @@ def _interrupt_live():
 def run_local(tasks: list, jobs: int, report) -> dict:
     """Run tasks with ``jobs`` at a time on this machine; returns {index: result}.
 
-    On Ctrl-C the running points get SIGINT (they checkpoint and exit 130), the queued
-    ones are dropped, and KeyboardInterrupt is raised again once they have exited.
+    On Ctrl-C the running points get SIGINT (they checkpoint and exit 130), on SIGTERM
+    (errors.Terminated) SIGTERM (exit 143); the queued ones are dropped, and the exception is
+    raised again once they have exited.
     """
     from concurrent.futures import ThreadPoolExecutor, as_completed
     results = {}
@@ -477,9 +493,9 @@ def run_local(tasks: list, jobs: int, report) -> dict:
             res = fut.result()
             results[res["index"]] = res
             report(res)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         pool.shutdown(wait=False, cancel_futures=True)
-        _interrupt_live()
+        _interrupt_live(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
         pool.shutdown(wait=True)
         raise
     pool.shutdown(wait=True)
@@ -630,7 +646,7 @@ def sweep(target: str, params=(), sets=(), out: str | None = None, jobs: int = 1
     """``dpib sweep``: validate, plan, run the points, write summary.csv and plots.
 
     Returns the exit code (module docstring); raises SceneError / UsageError for bad input
-    before anything runs.
+    before anything runs, OutputError (exit 3) when the summary or its figures cannot be written.
     """
     log = (lambda *a, **k: None) if quiet else print
     if jobs < 1:
@@ -639,10 +655,21 @@ def sweep(target: str, params=(), sets=(), out: str | None = None, jobs: int = 1
         raise UsageError(f"--threads {threads}: must be at least 1")
     spec = build_spec(target, params, sets)
     points = make_points(spec)
-    scenes = validate_points(spec, points)
+    scenes = validate_points(spec, points, limits=scheduler is None)
     out_dir = out or os.path.join("runs", f"{scenes[0].name}_sweep")
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise UsageError(f"--out {out_dir}: exists and is not a folder")
+    from .runner import make_output_folder
+    make_output_folder(out_dir)  # creatable and writable, before anything runs
+    lock = FolderLock(out_dir, what="sweep")  # one sweep per folder (each point's run locks its own)
+    try:
+        return _run_sweep(spec, points, scenes, out_dir, jobs, scheduler, arch, threads, force, log)
+    finally:
+        lock.release()
+
+
+def _run_sweep(spec, points, scenes, out_dir, jobs, scheduler, arch, threads, force, log) -> int:
+    """sweep()'s work once its folder is checked and locked: plan, run, summarise."""
     plans, problems = [], []
     for p, sc in zip(points, scenes):
         action, note, problem = plan_point(sc, os.path.join(out_dir, p.folder, "run.h5"), force)
@@ -682,23 +709,28 @@ def sweep(target: str, params=(), sets=(), out: str | None = None, jobs: int = 1
             log(f"[{p.index + 1}/{n}] {p.label}: FAILED (exit code {res['returncode']}): {res['message']} "
                 f"(log: {os.path.join(out_dir, p.folder, LOG_NAME)})")
 
-    interrupted = False
+    interrupted = 0  # the exit code of a stop by a signal
     results = {}
     try:
         if client is not None:
             results = run_dask(tasks, client, report)
         elif tasks:
             results = run_local(tasks, jobs, report)
-    except KeyboardInterrupt:
-        interrupted = True
-        log("\nsweep interrupted: running points wrote their checkpoints; run the same command to resume")
-    rows, csv_path, plots = write_outputs(points, out_dir, results, log=log)
+    except KeyboardInterrupt as exc:
+        interrupted = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        log(f"\nsweep {'terminated (SIGTERM)' if isinstance(exc, Terminated) else 'interrupted'}: running "
+            "points wrote their checkpoints; run the same command to resume")
+    try:
+        rows, csv_path, plots = write_outputs(points, out_dir, results, log=log)
+    except OSError as exc:
+        raise OutputError(f"{(exc.strerror or str(exc)).lower()} writing the sweep's summary or plots "
+                          f"({exc.filename or out_dir}); the points' run files are as their runs left them") from None
     log(f"wrote {csv_path}")
     for q in plots:
         log(f"wrote {q}")
     bad = [r for r in rows if r["status"] != "finished"]
     if interrupted:
-        return EXIT_INTERRUPTED
+        return interrupted
     if bad:
         print(f"sweep: {len(bad)} of {n} point(s) not finished: "
               + "; ".join(f"{r['point']} ({r['folder']}): {r['status']}" for r in bad), file=sys.stderr)

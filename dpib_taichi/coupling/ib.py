@@ -170,6 +170,8 @@ import numpy as np
 import taichi as ti
 
 from ..physics.fluid.flow import _face_eps
+from ..physics.layout import allocate
+from .layout import ib_fields
 
 
 RECOMMENDED = {"n_md": 3, "retraction": 0.5}  # validated at D/h = 5 (module docstring)
@@ -325,19 +327,8 @@ class IBCoupler:
         # sums then added in a fixed order
         cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.integrate_by_column = not cpu if integrate_by_column is None else bool(integrate_by_column)
-        if self.integrate_by_column:
-            cols = self._box[0] * self._box[1]
-            self._col_p = ti.field(float, (3, cols))
-            self._col_l = ti.Vector.field(3, float, (3, cols))
-        N = self.n_markers
-        self.r_l = ti.Vector.field(3, float, N)
-        self.u_l = ti.Vector.field(3, float, N)
-        self.F_l = ti.Vector.field(3, float, N)
-        v3 = lambda: ti.Vector.field(3, float, ())  # noqa: E731
-        self.force_ib, self.torque_ib = v3(), v3()
-        self.v_prev, self.w_prev = v3(), v3()
-        self.u_int, self.l_int = v3(), v3()
-        self.u_int_prev, self.l_int_prev = v3(), v3()
+        columns = self._box[0] * self._box[1] if self.integrate_by_column else 0
+        allocate(self, ib_fields(self.n_markers, columns))
         self.r_l.from_numpy(self.offsets)
         self._rigid_primed = False  # v_prev, w_prev hold the last step's body velocity
         self._grid_primed = False   # u_int_prev, l_int_prev hold the last step's integrals

@@ -47,6 +47,7 @@ import numpy as np
 import taichi as ti
 
 from ..constants import GRAVITY
+from .layout import INTRUDER_STATE, allocate, intruder_fields
 
 MODES = ("free", "fixed", "prescribed")
 
@@ -85,17 +86,7 @@ class Intruder:
     def __init__(self, diameter: float, density: float, position, velocity=(0.0, 0.0, 0.0),
                  angular_velocity=(0.0, 0.0, 0.0), mode: str = "free",
                  gravity=GRAVITY):
-        v3 = lambda: ti.Vector.field(3, float, ())  # noqa: E731
-        self.x, self.v, self.w = v3(), v3(), v3()
-        self.vp, self.wp = v3(), v3()
-        self.f_contact, self.t_contact = v3(), v3()
-        self.f_fluid, self.t_fluid = v3(), v3()
-        self.g = v3()
-        self.radius_f = ti.field(float, ())
-        self.inv_mass = ti.field(float, ())
-        self.inv_inertia = ti.field(float, ())
-        self.mode_f = ti.field(ti.i32, ())
-        self.packed = ti.Vector.field(3, float, len(self.STATE_FIELDS))
+        allocate(self, intruder_fields())
         self.configure(diameter, density, mode, gravity)
         self.set_state(position, velocity, angular_velocity)
 
@@ -138,7 +129,7 @@ class Intruder:
         for f in (self.f_contact, self.t_contact, self.f_fluid, self.t_fluid):
             f[None] = [0.0, 0.0, 0.0]
 
-    STATE_FIELDS = ("x", "v", "w", "vp", "wp", "f_contact", "t_contact", "f_fluid", "t_fluid")
+    STATE_FIELDS = INTRUDER_STATE
 
     @ti.kernel
     def _pack(self):

@@ -8,8 +8,8 @@ outside the box (through an open face with ``domain.on_escape = "remove"``:
 taken out of the run instead), contact-history overflow. A failing guard stops the run
 with what, which bead, step and time, sets ``status = "failed: ..."`` and
 keeps the last good checkpoint (a checkpoint is written only after the
-guards pass). SIGINT stops at the next guard point with a checkpoint and
-``status = "interrupted"``.
+guards pass). SIGINT or SIGTERM stops at the next guard point with a checkpoint and
+``status = "interrupted"`` (``stop_signal`` says which).
 """
 from __future__ import annotations
 
@@ -19,11 +19,14 @@ import time as _time
 
 import numpy as np
 
-from ..errors import RunFailure
+from ..errors import OutputError, RunFailure
 from ..physics.dem.guards import (BIG, F_ESCAPE, F_INTRUDER, F_NAN, F_NEIGHBOURS, F_OVERFLOW, F_OVERLAP,
                                   I_ESCAPE, I_NAN)
 
 GUARD_STEPS = 100
+# signals that stop a run at the next safe point with a checkpoint: Ctrl-C, and what batch
+# systems (Slurm, PBS, Kubernetes, Dask) send to end a job
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class Simulation:
@@ -47,6 +50,7 @@ class Simulation:
         self.progress = (not quiet and sys.stderr.isatty()) if progress is None else progress
         self.log = (lambda *a, **k: None) if quiet else log
         self.interrupted = False
+        self.stop_signal = signal.SIGINT  # the signal that set interrupted (SIGINT or SIGTERM)
         self.wall_seconds = 0.0
         self.compile_seconds = 0.0
         self.hook_seconds = 0.0  # scheduled readers (rendering): not stepping time
@@ -292,24 +296,46 @@ class Simulation:
         self.writer.flush(self.checkpoint() if with_checkpoint else None, self._status_attrs(status))
         self.last_flush_wall = _time.perf_counter()
 
+    def _record_failure(self, exc: RunFailure):
+        """Write the failure into the run file (rows up to it; the checkpoint left as it was).
+        When writing is what failed (OutputError) this is tried once and may fail too: the run
+        file then stays as its last complete flush left it (status "running", resumable)."""
+        if self.writer is None:
+            return
+        try:
+            self.writer.flush(None, self._status_attrs(f"failed: {exc}"))
+        except OutputError:
+            if not isinstance(exc, OutputError):
+                raise
+
+    def _hook(self, h):
+        """One scheduled reader (e.g. a frame of the live renderer); a write error is OutputError."""
+        try:
+            h(self)
+        except OSError as exc:
+            raise OutputError(f"{(exc.strerror or str(exc)).lower()} writing "
+                              f"{exc.filename or 'the output'} at t = {self.model.time:.6g} s") from None
+
     def run(self, fresh: bool = True) -> str:
         """Run to the end; returns the final status. Raises RunFailure after recording it."""
-        old = signal.getsignal(signal.SIGINT)
-
-        def on_sigint(signum, frame):
+        def on_signal(signum, frame):
             self.interrupted = True
+            self.stop_signal = signum
 
+        old = {}
         try:
-            signal.signal(signal.SIGINT, on_sigint)
+            for sig in STOP_SIGNALS:
+                old[sig] = signal.getsignal(sig)
+                signal.signal(sig, on_signal)
         except ValueError:  # not the main thread
-            old = None
+            old = {}
         try:
             return self._run(fresh)
         finally:
             for h in self.hooks:
                 h.finish(self)
-            if old is not None:
-                signal.signal(signal.SIGINT, old)
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
 
     def _run(self, fresh: bool) -> str:
         m = self.model
@@ -318,14 +344,14 @@ class Simulation:
                 self.guard()
             except RunFailure as exc:  # the initial state: the file records it (there is no checkpoint)
                 self.writer.add_snapshot(0, m.time, self.snapshot())
-                self.writer.flush(None, self._status_attrs(f"failed: {exc}"))
+                self._record_failure(exc)
                 raise
             self._rows()
             self.writer.add_snapshot(0, m.time, self.snapshot())
             self.flush()
         if fresh:
             for h in self.hooks:
-                h(self)
+                self._hook(h)
         t_start = _time.perf_counter()
         first = True
         bar = _ProgressBar(m.step_index, self.end_steps) if self.progress else None
@@ -355,18 +381,18 @@ class Simulation:
                 for h in self.hooks:
                     if s % h.every_steps == 0 or s == self.end_steps:
                         t_h = _time.perf_counter()
-                        h(self)
+                        self._hook(h)
                         self.hook_seconds += _time.perf_counter() - t_h
                 if self.interrupted:
-                    self.log(f"\ninterrupted at step {s}, t = {m.time:.6g} s; checkpoint written")
+                    self.log(f"\ninterrupted ({signal.Signals(self.stop_signal).name}) at step {s}, "
+                             f"t = {m.time:.6g} s; checkpoint written")
                     self.flush("interrupted")
                     return "interrupted"
                 if bar is not None:
                     bar.update(s, m.time)
         except RunFailure as exc:
             self.wall_seconds = _time.perf_counter() - t_start - self.compile_seconds - self.hook_seconds
-            if self.writer is not None:  # rows up to the failure, checkpoint left as it was
-                self.writer.flush(None, self._status_attrs(f"failed: {exc}"))
+            self._record_failure(exc)
             raise
         finally:
             if bar is not None:

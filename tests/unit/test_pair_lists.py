@@ -153,10 +153,10 @@ def test_scans_in_two_levels_give_the_same_bits(model, monkeypatch):
     (integer sums: the same starts, lists and forces), per pid over 40 steps of the dense
     cluster."""
     from dpib_taichi import model as model_mod
-    from dpib_taichi.physics.dem import cells
+    from dpib_taichi.physics.dem import constants
     m, sc = model
-    monkeypatch.setattr(cells, "SCAN_BLOCKS_CPU", (4, 4))
-    monkeypatch.setattr(cells, "SCAN_BLOCKS_GPU", (4, 4))
+    monkeypatch.setattr(constants, "SCAN_BLOCKS_CPU", (4, 4))
+    monkeypatch.setattr(constants, "SCAN_BLOCKS_GPU", (4, 4))
     m2 = model_mod.build(sc)
     assert m2.dem.scan_sizes == (4, 4) != m.dem.scan_sizes
     m2.start()

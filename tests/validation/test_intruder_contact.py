@@ -126,9 +126,9 @@ def test_contact_sum_in_several_levels(monkeypatch):
     (numpy, to 1e-13 of the summed magnitudes: the order differs) at every 50th step, and the
     total momentum, constant to round-off as there."""
     from dpib_taichi import model as model_mod
-    from dpib_taichi.physics.dem import forces
-    monkeypatch.setattr(forces, "REDUCE_BLOCKS_CPU", (4, 4))
-    monkeypatch.setattr(forces, "REDUCE_BLOCKS_GPU", (4, 4))
+    from dpib_taichi.physics.dem import constants
+    monkeypatch.setattr(constants, "REDUCE_BLOCKS_CPU", (4, 4))
+    monkeypatch.setattr(constants, "REDUCE_BLOCKS_GPU", (4, 4))
     rng = np.random.default_rng(3)
     d = GLASS["diameter"]
     grid = np.stack(np.meshgrid(*[np.arange(5)] * 3, indexing="ij"), -1).reshape(-1, 3)

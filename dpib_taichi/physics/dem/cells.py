@@ -45,28 +45,19 @@ cell_list, cell_id, cell_rank.
 import numpy as np
 import taichi as ti
 
-# The exclusive scans (cell starts, list starts): block sums, each block on one thread, then the
-# block totals, then each block again. On the CPU one level of 1024 entries a block (two
-# threads gain nothing from more); on a GPU two levels of 64, so that 2.16 M entries are 33,750
-# threads of 64, the middle 528 totals, instead of 2,110 threads of 1,024 and a serial middle
-# of 2,110. Integer sums: every form gives the same result.
-SCAN_BLOCKS_CPU = (1024,)
-SCAN_BLOCKS_GPU = (64, 64)
+from ..layout import allocate
+from . import constants, layout
 
 
 def scan_blocks() -> tuple:
-    """The block sizes of the exclusive scan on the current arch."""
+    """The block sizes of the exclusive scans on the current arch (constants.SCAN_BLOCKS_*)."""
     cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
-    return SCAN_BLOCKS_CPU if cpu else SCAN_BLOCKS_GPU
+    return constants.SCAN_BLOCKS_CPU if cpu else constants.SCAN_BLOCKS_GPU
 
 
-def scan_scratch(m: int, sizes) -> tuple:
-    """The scratch fields of a scan of up to m entries: a field of block totals per level."""
-    out = []
-    for b in sizes:
-        m = (m + b - 1) // b
-        out.append(ti.field(ti.i32, m + 1))
-    return tuple(out)
+def collect(owner, prefix: str, levels: int) -> tuple:
+    """The fields prefix0, prefix1, ... of owner (a table's per-level fields) as a tuple."""
+    return tuple(getattr(owner, f"{prefix}{lev}") for lev in range(levels))
 
 
 def hilbert_index(m, a, b):
@@ -128,20 +119,10 @@ class Cells:
     """The binning cells and the box geometry of the DEM (a part of :class:`~.solver.DEM`)."""
 
     def _alloc_cells(self, N, C):
-        self.cell_id = ti.field(ti.i32, N)
-        self.cell_rank = ti.field(ti.i32, N)
-        self.cell_list = ti.field(ti.i32, N)
-        self.cell_count = ti.field(ti.i32, C)
-        self.cell_start = ti.field(ti.i32, C + 1)
-        self.block_off = scan_scratch(C, self.scan_sizes)
-        self.grid = ti.Vector.field(3, ti.i32, ())
-        # cell (cx, cy, cz) -> index col_rank[cc . col_stride] * grid[fast] + cc[fast] (cell_order)
-        self.col_stride = ti.Vector.field(3, ti.i32, ())
-        self.fast_axis = ti.Vector.field(3, ti.i32, ())  # the unit vector of the fast axis
-        self.col_rank = ti.field(ti.i32, C)
-        self.inv_h = ti.Vector.field(3, float, ())
-        self.box = ti.Vector.field(3, float, ())
-        self.per_on = ti.field(ti.i32, 3)  # 1 on a periodic axis (periodic DEM only)
+        # cell (cx, cy, cz) -> index col_rank[cc . col_stride] * grid[fast] + cc[fast] (cell_order);
+        # per_on: 1 on a periodic axis (periodic DEM only)
+        allocate(self, layout.cell_fields(N, C, self.scan_sizes))
+        self.block_off = collect(self, "block_off", len(self.scan_sizes))
 
     def _configure_cells(self, box, reach, per):
         """The grid for a box (cells at least reach wide, at most cell_capacity of them), its

@@ -20,3 +20,26 @@ def cell_reach(d_max: float, d_min: float) -> float:
 
 
 PAIRS_PER_BEAD = 16  # capacity of the pair store (half-list pairs), per bead of capacity
+
+# Block sizes, level by level, of the exclusive scans (cell starts, list starts: cells.py) and
+# of the intruder's contact sum (forces.py): each block on one thread, then the blocks' totals
+# in blocks, ..., the last level on one thread (a fixed order). On the CPU one level of 1024
+# (two threads gain nothing from more); on a GPU two levels of 64, so that 2.16 M entries are
+# 33,750 threads of 64, then 528, then one thread of 528, instead of 2,110 threads of 1,024 and
+# one of 2,110. The scans' sums are integers (the same result in any form); the contact sum's
+# last bits follow the form.
+SCAN_BLOCKS_CPU = (1024,)
+SCAN_BLOCKS_GPU = (64, 64)
+REDUCE_BLOCKS_CPU = (1024,)
+REDUCE_BLOCKS_GPU = (64, 64)
+LEAVING_CAPACITY = 4096  # beads park_escaped takes out in parallel at one guard point (guards.py)
+
+
+def level_sizes(m: int, blocks) -> list:
+    """Entries of each level of a blocked sum of m entries: ceil(m / b1), then ceil(. / b2), ..."""
+    out = []
+    for b in blocks:
+        m = (m + int(b) - 1) // int(b)
+        out.append(m)
+    return out
+N_FLAGS = 6  # failure flags of the guards (guards.py)

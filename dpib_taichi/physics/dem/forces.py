@@ -43,44 +43,29 @@ import taichi as ti
 from .guards import BIG, F_INTRUDER, F_OVERFLOW, F_OVERLAP, I_OVERLAP
 from .laws import damping_coefficients, spring_dashpot
 
-# The intruder's contact sum: the beads' reactions in blocks of consecutive memory indices, each
-# block by one thread, the block sums again in blocks, ..., the last level's sums by one thread:
-# a fixed order, the same bits for any thread count. On the CPU one level of 1024 (two threads
-# gain nothing from more); on a GPU two levels of 64, so that 2.16 M beads are 33,750 threads
-# of 64 additions, then 528, then one thread of 528, instead of 2,110 threads of 1,024 and one
-# of 2,110.
-REDUCE_BLOCKS_CPU = (1024,)
-REDUCE_BLOCKS_GPU = (64, 64)
+from ..layout import allocate
+from . import constants, layout
+from .cells import collect
 
 
 class Forces:
     """The force kernels of the DEM (a part of :class:`~.solver.DEM`)."""
 
     def _alloc_forces(self, N, body, reduce_blocks=None):
-        v3 = lambda shape: ti.Vector.field(3, float, shape)  # noqa: E731
-        self.wall_dt = v3((N, 6))  # bead-wall history, by memory index (permuted with the beads)
-        self.wall_mask = ti.field(ti.i32, N)  # bit wl: wall_dt[i, wl] may be nonzero
-        self.gravity = ti.Vector.field(3, float, ())
-        self.wall_on = ti.field(ti.i32, 6)
-        # [pair type: 0 bead-bead, 1 bead-wall, 2 bead-intruder, 3 intruder-wall][k_n, k_t, c_n, c_t, friction]
-        self.law = ti.field(float, (4, 5))
-        self.skin = ti.field(float, ())  # gap within which a contact may start inside a step
+        # wall_dt: bead-wall history by memory index (permuted with the beads), wall_mask bit wl:
+        # wall_dt[i, wl] may be nonzero; law[pair type: 0 bead-bead, 1 bead-wall, 2 bead-intruder,
+        # 3 intruder-wall][k_n, k_t, c_n, c_t, friction]; skin: the gap within which a contact may
+        # start inside a step; int_dt, c_on: bead-intruder history and contact (memory index);
+        # blk_f, blk_t: the contact sum's partial sums, level by level (reduce_blocks: the
+        # block sizes; None: constants.REDUCE_BLOCKS_CPU or _GPU by arch)
+        if reduce_blocks is None:
+            cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+            reduce_blocks = constants.REDUCE_BLOCKS_CPU if cpu else constants.REDUCE_BLOCKS_GPU
+        self.reduce_blocks = tuple(int(b) for b in reduce_blocks)
+        allocate(self, layout.force_fields(N, body is not None, self.reduce_blocks))
         if body is not None:
-            self.int_dt = v3(N)  # bead-intruder tangential displacement, by memory index
-            self.c_on = ti.field(ti.i32, N)  # bead i touches the intruder (memory index)
-            self.c_f, self.c_t = v3(N), v3(N)  # its force and torque on the intruder
-            if reduce_blocks is None:
-                cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
-                reduce_blocks = REDUCE_BLOCKS_CPU if cpu else REDUCE_BLOCKS_GPU
-            self.reduce_blocks = tuple(int(b) for b in reduce_blocks)
-            self.blk_f, self.blk_t = [], []  # the partial sums of each level
-            m = N
-            for b in self.reduce_blocks:
-                m = (m + b - 1) // b
-                self.blk_f.append(v3(m))
-                self.blk_t.append(v3(m))
-            self.int_wall_dt = v3(6)
-            self.int_overlap = ti.field(float, ())  # largest intruder overlap / smaller diameter
+            self.blk_f = collect(self, "blk_f", len(self.reduce_blocks))
+            self.blk_t = collect(self, "blk_t", len(self.reduce_blocks))
 
     @ti.kernel
     def forces(self, dt: float, kick: ti.i32):
