@@ -65,7 +65,6 @@ def split_step(m, times, iters):
     """One coupled step with a sync after each part; adds seconds to times[part]."""
     import taichi as ti
 
-    from dpib_taichi.physics.fluid import flow as flow_mod
     grid, fl, ex = m.gas.grid, m.gas.flow, m.gas.exchange
     s = fl.pressure
     dt_f, t = m.n_sub * m.dt, m.time
@@ -78,10 +77,7 @@ def split_step(m, times, iters):
         clock[0] = now
 
     def assemble():
-        flow_mod._assemble(grid.eps, grid.eps_old, grid.u_star, grid.v_star, grid.w_star,
-                           grid.beta_x, grid.beta_y, grid.beta_z, ti.Vector(fl.bc_codes, ti.i32), *grid.h,
-                           fl.rho, float(dt_f),
-                           s.a_x, s.a_y, s.a_z, s.b, s.p)
+        fl.assemble(dt_f)
 
     if m.reorder_steps and m.step_index % m.reorder_steps == 0 and m.step_index > 0:
         m.dem.reorder()  # Model.step does this before the flow step; counted with the DEM
@@ -107,9 +103,7 @@ def split_step(m, times, iters):
     it, res = s.solve(tol=fl.tol, max_iter=fl.max_iter, method="mgpcg")
     iters.setdefault("mgpcg", []).append((it, res))
     lap("solve_mgpcg")
-    flow_mod._correct(grid.u_star, grid.v_star, grid.w_star, grid.eps, grid.beta_x, grid.beta_y,
-                      grid.beta_z, s.p, ti.Vector(fl.bc_codes, ti.i32), *grid.h, fl.rho,
-                      float(dt_f), grid.u, grid.v, grid.w, grid.p)
+    fl.correct(dt_f)
     fl.last_dt = float(dt_f)
     m.last_solve = (it, res)
     lap("correct")

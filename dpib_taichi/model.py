@@ -99,6 +99,7 @@ class Model:
             gas = self.gas
             gas.exchange.voidage()
             gas.grid.eps_old.copy_from(gas.grid.eps)
+            gas.grid.eps_u.copy_from(gas.grid.eps)
             gas.flow.set_uniform(t=0.0)
         self.dem.prime(self.dt)
         self.step_index = 0
@@ -187,6 +188,9 @@ class Model:
             grid = self.gas.grid
             for k in self.GAS_FIELDS:
                 getattr(grid, k).from_numpy(st[f"gas_{k}"])
+            # between flow steps eps_u (the eps u's momentum is counted with) equals eps_old: the
+            # flow step that produced u set it so, and eps_old rolls only at the next flow step
+            grid.eps_u.copy_from(grid.eps_old)
         if self.ib is not None:
             self.ib.restore({k[3:]: v for k, v in st.items() if k.startswith("ib_")})
         self.dem.rebuild_lists()  # lists for the restored x (forces come from the checkpoint)

@@ -56,7 +56,7 @@ whose velocity the predictor fixes: the force spread onto them is taken by the w
 Direct forcing and its scale
 ----------------------------
 The predictor of physics/fluid/flow.py solves, on each face f whose velocity is not fixed by a
-boundary condition, a_f u*_f = r_f + f_ib,f with a_f = eps_f rho/dt + beta_f (kg/(m^3 s)) and
+boundary condition, a_f u*_f = r_f + f_ib,f with a_f = eps_old,f rho/dt + beta_f (kg/(m^3 s)) and
 r_f everything else. f_ib therefore moves u*_f by f_ib,f / a_f. Direct forcing (one pass):
 
     1. u* = predict(f_ib = 0); u_l = sum_f u*_f W_fl (per component)
@@ -382,12 +382,12 @@ class IBCoupler:
 
     @ti.func
     def _gather_gain(self, beta: ti.template(), X, c: ti.template(), rho, dt):
-        """sum_f a_f W_f(X), a_f = eps_f rho/dt + beta_f (the predictor's diagonal)."""
+        """sum_f a_f W_f(X), a_f = eps_old,f rho/dt + beta_f (the predictor's diagonal)."""
         idx, w = self._stencil(X, c)
         acc = 0.0
         for a, b, e in ti.ndrange(3, 3, 3):
             I = ti.Vector([idx[0, a], idx[1, b], idx[2, e]])
-            af = _face_eps(self.grid.eps, c, I, ti.Vector([0, 0, 0, 0, 0, 0])) * rho / dt + beta[I]  # no periodic axes with an intruder
+            af = _face_eps(self.grid.eps_old, c, I, ti.Vector([0, 0, 0, 0, 0, 0])) * rho / dt + beta[I]  # no periodic axes with an intruder
             acc += w[0, a] * w[1, b] * w[2, e] * af
         return acc
 
@@ -422,7 +422,7 @@ class IBCoupler:
     @ti.kernel
     def _force(self, rho: float, dt: float):
         """One forcing pass: u_l from u*, F_l += a_l (U_l - u_l), U_l = V + Omega x r_l.
-        Reads body.x, body.v, body.omega, r_l, grid.u_star/v_star/w_star, grid.eps,
+        Reads body.x, body.v, body.omega, r_l, grid.u_star/v_star/w_star, grid.eps_old,
         grid.beta_x/y/z; writes u_l, updates F_l."""
         g = self.grid
         V = self.body.v[None]

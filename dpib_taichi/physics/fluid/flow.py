@@ -13,48 +13,114 @@ viscosity (Pa s); g: gravity (m/s^2); s_p = bv - beta u (N/m^3), the drag of the
 semi-implicit in u (beta, bv per face: see grid.py); s_ibm = f_ib (N/m^3), the immersed-boundary
 force density, present only when the grid was built with ``ib=True``.
 
-Subtracting u times continuity gives the advective form that is discretised,
-``eps rho (du/dt + (u . grad) u) = ...``.
+The momentum equation is discretised in this conservative form, on the control volume of each
+face: its time derivative and its flux divergence are differences that telescope over the grid,
+so that the gas's total momentum changes only by the sources (pressure, gravity, drag, IB force)
+and by what crosses the box faces. The exchange with the beads is exact (coupling/exchange.py),
+so gas and beads together change by gravity and the walls only.
 
-Viscous term: ``div(eps tau) ~ mu eps laplacian(u)`` (the common simplification: it drops the
-terms with grad eps and the div(u) part of tau; exact for eps = 1, where div(tau) = mu lap(u)
-for an incompressible gas). In the beds the viscous term is small against the drag beta u.
+Viscous term: ``div(eps tau) ~ div(eps mu grad u)``, tau reduced to its part mu grad u, in flux
+form on the control-volume faces (below). Dropped: the transpose mu (grad u)^T and the
+-(2/3) mu (div u) I. For eps = 1 they give mu grad(div u) = 0 and 0 (incompressible gas), so
+the kept part is all of div(tau) = mu lap(u) there; where eps varies, div u = -(d eps/dt +
+u . grad eps)/eps is not zero and they add terms of order mu |u| |grad eps|/h, small against
+the drag beta u of the beds (beta ~ 150 mu (1 - eps)^2/(eps d^2) with cells h of 3 or more bead
+diameters d). Each is a divergence itself: dropping it costs consistency there, not
+conservation. The kept part carries the wall shear (no-slip walls) and reduces to today's
+channel-flow operator.
 
 Discretisation (one flow step dt, time t -> t + dt)
 ---------------------------------------------------
 Staggered (MAC) grid of grid.py: u on x-faces, v on y-faces, w on z-faces, eps and p at cell
 centres. On a face, eps_f = mean of the two adjacent cells' eps (the adjacent cell's value on a
-boundary face); eps is the new eps^{n+1} (the caller has set ``grid.eps`` from the beads' new
-positions and kept eps^n in ``grid.eps_old``).
+boundary face). Three voidages enter a step (the coupler rolls them; grid.py):
+
+* ``grid.eps`` = eps^{n+1}, from the beads' new positions: the continuity equation the projection
+  enforces ends there, and the sources (pressure, gravity) take it;
+* ``grid.eps_old`` = eps^n, where that continuity equation starts;
+* ``grid.eps_u``: the eps_old of the flow step that produced u^n, i.e. eps^{n-1}.
+
+u^n satisfied, in the previous step, ``(eps^n - eps^{n-1})/dt + D(eps^n_f u^n) = r`` (r: that
+solve's residual; D: the cell divergence, sum over the faces of +-(eps_f u)/h). Its face fluxes
+``F_f = eps^n_f u^n_f`` (eps_old on the face times u^n, m/s) are the only mass fluxes known before
+the predictor that satisfy a discrete continuity equation, so they advect the momentum, and the
+time derivative takes the two voidages that equation joins::
+
+    (eps^n_f rho u* - eps^{n-1}_f rho u^n)/dt                                 (time derivative)
+
+The inertia thus lags the sources by one flow step (the continuity equation lags the beads by
+one already, model.py). Telescoping over steps holds exactly: the coefficient of u^{n+1} is
+eps^n_f in this step and again, as eps_u, in the next. The quantity conserved is
+``P = rho V_c sum_f eps_u,f u_f`` over the faces with a momentum equation (:meth:`FlowSolver.momentum`).
+
+Control volume (CV) of a c-face I: the halves of the two cells I - e_c and I beside it, volume
+fraction eps_f. Half the sum of those two cells' continuity equations is the CV's own::
+
+    (eps^n_f - eps^{n-1}_f)/dt + sum_d [M_d(I) - M_d(I - e_d)]/h_d = (r_{I-e_c} + r_I)/2
+
+with the mass fluxes through the CV faces (the cells' shared c-face cancels between the halves)::
+
+    d = c:   M_c(J) = (F_c[J] + F_c[J + e_c])/2       at the centre of cell J (between c-faces J, J + e_c)
+    d != c:  M_d(J) = (F_d[J - e_c + e_d] + F_d[J + e_d])/2
+             on the edge between c-faces J and J + e_d: the upper d-faces of the two cells beside J.
+
+Momentum fluxes
+---------------
+Through the CV face of M_d, per component q (the c-velocity) and direction d (Pa)::
+
+    Phi_d = rho M_d (q_- + q_+)/2 - eps_e (mu + rho nu_num,d) (q_+ - q_-)/h_d
+
+q_-, q_+ the two c-faces the CV face separates (along d). The first term is the advective flux,
+central; the second the viscous flux eps mu dq/dx_d plus the added numerical diffusion (below) as
+a flux, eps_e the voidage on the CV face (the cell's for d = c; the mean of the four cells around
+the edge for d != c; both from grid.eps) and nu_num,e the mean of the two faces' nu_num,d. Each CV
+face has one flux, computed by one function of its (wrapped) index, so the fluxes of two
+neighbouring CVs cancel to the bit and sum_f over the grid leaves the box faces only.
+
+With a uniform u = U: (q_- + q_+)/2 = U and q_+ - q_- = 0 on every CV face, the flux divergence is
+rho U sum_d [M_d(I) - M_d(I - e_d)]/h_d = -rho U (eps^n_f - eps^{n-1}_f)/dt (+ residual), and the
+predictor gives eps^n_f u* = eps^{n-1}_f U + (eps^n_f - eps^{n-1}_f) U = eps^n_f U: a uniform flow
+stays uniform wherever eps varies in space and time, to the solver's residual (exactly where eps is
+steady: fixed beads). Advecting with u instead of eps u, or taking grid.eps and grid.eps_old in the
+time derivative (their difference is not what D(F) balances), would not.
+
+At the box faces:
+
+* a wall across d != c: F_d = 0 there, and (q_- + q_+)/2 = 0 (no-slip ghost -q) or the diffusive
+  flux is 0 (free-slip ghost q): no advective flux; the diffusive one is the wall's shear.
+* a wall or inflow face normal to c (a fixed c-face): the first interior face's lower CV face is at
+  the centre of the boundary cell, M = (F_b + F_1)/2 (F_b = 0 at a wall, U at the inflow plate):
+  what crosses it enters the half cell beside the wall, which holds no unknown; it is the wall's
+  impulse on the gas (its pressure on the wall), not a loss of the scheme.
+* an open face normal to c (predicted): its CV reaches half a cell outside into a ghost cell with
+  the inside cell's eps, q_ghost = q_b (zero gradient) and no diffusive flux; the ghost mass flux
+  is extrapolated linearly, M = (3 F_b - F_in)/2, and across d != c the cells along c are clamped
+  onto the inside one, which makes the CV's continuity equation the boundary cell's (so the free
+  stream holds there too). What crosses the outer face leaves through the open face.
+* periodic: the indices wrap (face n of a periodic axis is face 0).
 
 1. Predictor, on every face whose normal velocity is not fixed by a boundary condition::
 
-       eps_f rho (u* - u^n)/dt = -eps_f rho A(u^n) + eps_f mu L(u^n) - eps_f (grad p^n)_f
-                                 + eps_f rho g + bv_f - beta_f u* (+ f_ib)
+       (eps^n_f rho u* - eps_u,f rho u^n)/dt = -sum_d [Phi_d(I) - Phi_d(I - e_d)]/h_d
+                                              - eps_f (G p^n)_f + eps_f rho g + bv_f - beta_f u* (+ f_ib)
 
-   so ``u* = [eps_f rho u^n/dt - eps_f rho A + eps_f mu L - eps_f G p^n + eps_f rho g + bv
-   (+ f_ib)] / (eps_f rho/dt + beta_f)``: the drag is implicit (backward Euler), stable and free
-   of overshoot for any beta dt; advection and viscosity are explicit (forward Euler).
-
-   * A = (u . grad) u_c, advection (below), multiplied by eps_f rho like every other term:
-     the advective form of div(eps rho u u), i.e. div(eps rho u u) - u [d(eps rho)/dt +
-     div(eps rho u)] = eps rho (u . grad) u with the continuity equation above (rho constant).
-   * L = 7-point Laplacian of the face velocity component, with ghost values at the box
-     faces (below).
-   * (G p)_f = (p_hi - p_lo)/h; on an open face p = 0 half a cell away: (G p)_f = +-p_c/(h/2).
+   so ``u* = [eps_u,f rho u^n/dt - div(Phi) - eps_f G p^n + eps_f rho g + bv (+ f_ib)] /
+   (eps_old,f rho/dt + beta_f)`` with the fluxes of u^n: the drag is implicit (backward Euler),
+   stable and free of overshoot for any beta dt; advection and viscosity are explicit (forward
+   Euler). (G p)_f = (p_hi - p_lo)/h; on an open face p = 0 half a cell away: (G p)_f = +-p_c/(h/2).
 
 2. Pressure correction. The corrected velocity must satisfy the momentum balance with the
    new pressure p^{n+1} = p^n + p' (drag kept implicit)::
 
-       (eps_f rho/dt + beta_f) (u^{n+1} - u*) = -eps_f (G p')_f
-       =>  u^{n+1} = u* - C_f (G p')_f,    C_f = eps_f / (eps_f rho/dt + beta_f)
+       (eps_old,f rho/dt + beta_f) (u^{n+1} - u*) = -eps_f (G p')_f
+       =>  u^{n+1} = u* - C_f (G p')_f,    C_f = eps_f / (eps_old,f rho/dt + beta_f)
 
-   and the discrete continuity equation ``(eps^{n+1} - eps^n)/dt + D(eps_f u^{n+1}) = 0``
-   (D: the cell divergence, sum over the faces of +-(eps_f u)/h). Substituting::
+   and the discrete continuity equation ``(eps^{n+1} - eps^n)/dt + D(eps_f u^{n+1}) = 0``.
+   Substituting::
 
        D(eps_f C_f G p') = D(eps_f u*) + (eps^{n+1} - eps^n)/dt
 
-   i.e. ``div(A_f grad p') = b`` with ``A_f = eps_f^2 / (eps_f rho/dt + beta_f)`` (m^3 s/kg)
+   i.e. ``div(A_f grad p') = b`` with ``A_f = eps_f^2 / (eps_old,f rho/dt + beta_f)`` (m^3 s/kg)
    and ``b = D(eps_f u*) + (eps^{n+1} - eps^n)/dt`` (1/s). This is exactly the form
    ``div(a grad p) = b`` that PressureSolver solves (a = A_f, b = b, its 7-point operator is
    D(A G .)), so the sign needs no flip. The correction uses the same A, D and G, hence after
@@ -64,18 +130,20 @@ positions and kept eps^n in ``grid.eps_old``).
 
 3. p^{n+1} = p^n + p' on the cells; u^{n+1} = u* - C_f G p' on the predicted faces.
 
-Advection: central differences plus the least numerical diffusion forward Euler needs
---------------------------------------------------------------------------------------
-The time integrator of the advection term is forward Euler: A is evaluated on u^n only (the
-advected component and the advecting velocity alike); the IB re-predicts (coupling/ib.py)
-evaluate the same A(u^n) again with f_ib added, and the projection (an orthogonal projection
-for eps = 1) does not amplify. Per component q and face, with the advecting velocity a_d
-along direction d (the component itself for d = c, else the mean of the four nearest d-faces)::
-
-    A = sum_d [ a_d (q_{+d} - q_{-d})/(2 h_d) - nu_num,d (q_{+d} - 2 q + q_{-d})/h_d^2 ]
-
-(second-order central differences minus an added diffusion nu_num,d >= 0, m^2/s). Frozen
-coefficients, a Fourier mode exp(i sum_d theta_d x_d/h_d) has the amplification factor::
+Stability: central fluxes plus the least numerical diffusion forward Euler needs
+--------------------------------------------------------------------------------
+The time integrator of the flux divergence is forward Euler: the fluxes are evaluated on u^n
+only (the advected component and the mass fluxes alike); the IB re-predicts (coupling/ib.py)
+evaluate the same fluxes again with f_ib added, and the projection (an orthogonal projection
+for eps = 1) does not amplify. Frozen coefficients (eps steady and uniform, so eps_u = eps_old =
+eps, and a uniform advecting velocity a, F = eps a), the flux divergence per direction is
+eps rho [a_d (q_{+d} - q_{-d})/(2 h_d) - (nu + nu_num,d) (q_{+d} - 2 q + q_{-d})/h_d^2]: the
+scheme is, there, central differences minus an added diffusion nu_num,d >= 0 (m^2/s) on top of
+the viscous nu = mu/rho. A varying eps in time changes the factor of u^n to eps_u,f/eps_old,f,
+which the CV's continuity equation balances against the mass-flux divergence (a uniform flow is
+kept exactly, above), so a mode's growth is that of the frozen analysis. With the advecting
+velocity a_d at a face (the component itself for d = c, else the mean of the four nearest
+d-faces), a Fourier mode exp(i sum_d theta_d x_d/h_d) has the amplification factor::
 
     G = [1 - sum_d 4 D_d sin^2(theta_d/2) - i sum_d C_d sin(theta_d)] / (1 + beta_f dt/(eps_f rho))
 
@@ -113,6 +181,9 @@ nu, the peak settling speed 13.5% low at D/h = 5). The diagonal diffusion costs 
 smearing in a flow oblique to the grid (for a = (U, U, 0) and nu = 0 the net of nu_num and
 forward Euler's -dt/2 a a is U^2 dt across the flow, none along it); a tensor diffusivity
 (dt/2) a a (Dukowicz & Ramshaw 1979) would avoid that, with cross-derivative terms.
+In flux form each face's nu_num,d comes from its own a (:func:`_diffusivity`), and a CV face
+takes the mean of the two faces it separates (the face itself beyond a box face): one value
+per CV face, as conservation needs, and within the neighbours' bounds where a varies smoothly.
 
 Boundary conditions (per box face "x-", "x+", "y-", "y+", "z-", "z+")
 ---------------------------------------------------------------------
@@ -138,14 +209,15 @@ Coupled order of operations within one flow step (the model drives it; this modu
 -------------------------------------------------------------------------------------------
 1. DEM: n_sub substeps of dt_p over dt_f with the drag and pressure force from the gas state
    (u^n, p^n) held fixed over the flow step.
-2. grid.eps_old <- grid.eps (eps^n); grid.eps <- voidage from the beads' new positions.
+2. grid.eps_old <- grid.eps (eps^n); grid.eps <- voidage from the beads' new positions
+   (grid.eps_u still holds the eps_old of the previous step; 7. sets it to eps_old).
 3. beta_*, bv_* on the faces from the beads at their new positions and velocities, with the
    slip velocity from u^n (the coupler).
 4. FlowSolver.predict(dt): u* (drag implicit).
 5. (intruder) IB forcing: interpolate u* to the markers, f_ib = (U_marker - u*)/dt spread to the
    faces, then predict(dt) again with f_ib included (multi-direct forcing: repeat 5).
 6. FlowSolver.project(dt, t): boundary values at t + dt, A_f and b, pressure solve for p'.
-7. u^{n+1} = u* - C_f G p', p^{n+1} = p^n + p'.
+7. u^{n+1} = u* - C_f G p', p^{n+1} = p^n + p', eps_u <- eps_old.
 ``step(dt, t)`` is 4, 6 and 7. The bead-side drag of the next flow step then uses u^{n+1}.
 
 Time-step limits (:func:`flow_dt`)
@@ -361,10 +433,130 @@ def _diffusion_scale(a, h, nu, dt):
 
 
 @ti.func
-def _predict_component(c: ti.template(), q: ti.template(), beta: ti.template(),
-                       bv: ti.template(), fib: ti.template(), has_ib: ti.template(),
-                       u: ti.template(), v: ti.template(), w: ti.template(),
-                       eps: ti.template(), p: ti.template(), bc, h, rho, mu, gc, dt,
+def _wrap_cell(bc, a: ti.template(), J, n):
+    """Cell index J with its component a brought into [0, n - 1]: wrapped on a periodic axis,
+    clamped onto the boundary cell otherwise (the ghost cell beyond an open face or a wall)."""
+    K = J
+    if bc[2 * a] == PERIODIC:
+        K[a] = (K[a] + n) % n
+    else:
+        K[a] = ti.min(ti.max(K[a], 0), n - 1)
+    return K
+
+
+@ti.func
+def _mass_flux(eps_old: ti.template(), f: ti.template(), d: ti.template(), J, bc):
+    """F_d = eps_old_f u_d on d-face J (m/s): the face flux of the continuity equation that u^n
+    satisfied (its step's eps was this step's eps_old). J in range."""
+    return _face_eps(eps_old, d, J, bc) * f[J]
+
+
+@ti.func
+def _flux_along(c: ti.template(), q: ti.template(), nu: ti.template(), u: ti.template(),
+                v: ti.template(), w: ti.template(), eps: ti.template(), eps_old: ti.template(),
+                J, bc, hc, rho, mu):
+    """Momentum flux Phi_c (Pa) of the c-component through the control-volume face at the
+    centre of cell J[c] (J[c] in [-1, n_c]: -1 and n_c are the ghost cells beyond an open face):
+    rho M qbar - eps_c (mu + rho nu_num) (q_{J+1} - q_J)/h_c, M = (F_J + F_{J+1})/2 (module
+    docstring, "Momentum fluxes")."""
+    f = ti.static((u, v, w)[c])
+    n = eps.shape[c]
+    r = 0.0
+    if bc[2 * c] == PERIODIC or (J[c] >= 0 and J[c] <= n - 1):
+        lo = _wrap_cell(bc, c, J, n)
+        hi = lo + _unit(c)  # <= face n, which on a periodic axis holds face 0's values
+        m = 0.5 * (_mass_flux(eps_old, f, c, lo, bc) + _mass_flux(eps_old, f, c, hi, bc))
+        qbar = 0.5 * (q[lo] + q[hi])
+        nu_e = 0.5 * (nu[lo][c] + nu[hi][c])
+        r = rho * m * qbar - eps[lo] * (mu + rho * nu_e) * (q[hi] - q[lo]) / hc
+    else:
+        # beyond an open face: ghost q = q_b (zero gradient), no diffusive flux, and the mass
+        # flux extrapolated linearly, M = (3 F_b - F_in)/2 (the ghost half-cell's continuity)
+        b = J
+        i = J
+        if J[c] < 0:
+            b[c] = 0
+            i[c] = 1
+        else:
+            b[c] = n
+            i[c] = n - 1
+        m = 1.5 * _mass_flux(eps_old, f, c, b, bc) - 0.5 * _mass_flux(eps_old, f, c, i, bc)
+        r = rho * m * q[b]
+    return r
+
+
+@ti.func
+def _flux_across(c: ti.template(), d: ti.template(), q: ti.template(), nu: ti.template(),
+                 u: ti.template(), v: ti.template(), w: ti.template(), eps: ti.template(),
+                 eps_old: ti.template(), J, bc, hd, rho, mu):
+    """Momentum flux Phi_d (Pa, d != c) of the c-component through the control-volume face on
+    the edge between c-faces J and J + e_d (J[d] in [-1, n_d - 1]): rho M qbar - eps_e (mu +
+    rho nu_num) (q_{J+e_d} - q_J)/h_d, M the mean of the upper d-face fluxes of the two cells
+    beside face J (module docstring, "Momentum fluxes")."""
+    f = ti.static((u, v, w)[d])
+    nc = eps.shape[c]
+    nd = eps.shape[d]
+    K = J
+    if bc[2 * d] == PERIODIC:
+        K[d] = (K[d] + nd) % nd
+    ed = _unit(d)
+    # the two cells beside c-face K along c, on the wall cell beyond an open face
+    lo = _wrap_cell(bc, c, K - _unit(c), nc)
+    hi = _wrap_cell(bc, c, K, nc)
+    m = 0.5 * (_mass_flux(eps_old, f, d, lo + ed, bc) + _mass_flux(eps_old, f, d, hi + ed, bc))
+    q0 = _q_at(q, c, bc, K)
+    q1 = _q_at(q, c, bc, K + ed)
+    # eps on the edge: the four cells around it (clamped onto the box)
+    e = 0.25 * (eps[_wrap_cell(bc, d, lo, nd)] + eps[_wrap_cell(bc, d, hi, nd)]
+                + eps[_wrap_cell(bc, d, lo + ed, nd)] + eps[_wrap_cell(bc, d, hi + ed, nd)])
+    # nu_num on the edge: the mean of the two c-faces sharing it (the face itself beyond a box face)
+    na = _wrap_cell(bc, d, K, nd)
+    nb = _wrap_cell(bc, d, K + ed, nd)
+    nu_e = 0.5 * (nu[na][d] + nu[nb][d])
+    return rho * m * 0.5 * (q0 + q1) - e * (mu + rho * nu_e) * (q1 - q0) / hd
+
+
+@ti.func
+def _diffusivity_component(c: ti.template(), q: ti.template(), u: ti.template(),
+                           v: ti.template(), w: ti.template(), bc, h, nu_mol, dt,
+                           nu: ti.template()):
+    n = q.shape[c] - 1
+    for K in ti.grouped(q):
+        I = _periodic_face(bc, c, K, n)
+        a = ti.Vector([0.0, 0.0, 0.0])
+        for d in ti.static(range(3)):
+            if ti.static(d == c):
+                a[d] = q[I]
+            else:
+                a[d] = _adv_vel(u, v, w, c, d, I, bc)
+        kappa = _diffusion_scale(a, h, nu_mol, dt)
+        r = ti.Vector([0.0, 0.0, 0.0])
+        for d in ti.static(range(3)):
+            # nu_num = max(0, kappa |a_d| h_d - nu), at most the upwind scheme's |a_d| h_d/2
+            up = 0.5 * ti.abs(a[d]) * h[d]
+            r[d] = ti.min(up, ti.max(0.0, 2.0 * kappa * up - nu_mol))
+        nu[K] = r
+
+
+@ti.kernel
+def _diffusivity(u: ti.template(), v: ti.template(), w: ti.template(), bc: _BC, hx: float,
+                 hy: float, hz: float, nu_mol: float, dt: float, nu_x: ti.template(),
+                 nu_y: ti.template(), nu_z: ti.template()):
+    """The added diffusivity nu_num,d per face and direction (m^2/s; module docstring,
+    "Advection"), from the advecting velocity of u^n at the face.
+    Reads u, v, w; writes nu_x, nu_y, nu_z."""
+    h = ti.Vector([hx, hy, hz])
+    _diffusivity_component(0, u, u, v, w, bc, h, nu_mol, dt, nu_x)
+    _diffusivity_component(1, v, u, v, w, bc, h, nu_mol, dt, nu_y)
+    _diffusivity_component(2, w, u, v, w, bc, h, nu_mol, dt, nu_z)
+
+
+@ti.func
+def _predict_component(c: ti.template(), q: ti.template(), nu: ti.template(),
+                       beta: ti.template(), bv: ti.template(), fib: ti.template(),
+                       has_ib: ti.template(), u: ti.template(), v: ti.template(),
+                       w: ti.template(), eps: ti.template(), eps_old: ti.template(),
+                       eps_u: ti.template(), p: ti.template(), bc, h, rho, mu, gc, dt,
                        u_in, qs: ti.template()):
     n = eps.shape[c]
     for K in ti.grouped(qs):
@@ -377,64 +569,55 @@ def _predict_component(c: ti.template(), q: ti.template(), beta: ti.template(),
         elif kind == INFLOW:
             val = u_in / ef
         else:
-            q0 = q[I]
-            # advecting velocity a_d per direction, then the diffusion scale kappa
-            a = ti.Vector([0.0, 0.0, 0.0])
+            # sum_d (Phi_d(upper) - Phi_d(lower))/h_d: the momentum leaving the control volume
+            div = 0.0
             for d in ti.static(range(3)):
                 if ti.static(d == c):
-                    a[d] = q0
+                    div += (_flux_along(c, q, nu, u, v, w, eps, eps_old, I, bc, h[c], rho, mu)
+                            - _flux_along(c, q, nu, u, v, w, eps, eps_old, I - _unit(c), bc, h[c], rho,
+                                          mu)) / h[c]
                 else:
-                    a[d] = _adv_vel(u, v, w, c, d, I, bc)
-            kappa = _diffusion_scale(a, h, mu / rho, dt)
-            adv = 0.0
-            lap = 0.0
-            for d in ti.static(range(3)):
-                qp = _q_at(q, c, bc, I + _unit(d))
-                qm = _q_at(q, c, bc, I - _unit(d))
-                d2 = qp - 2.0 * q0 + qm
-                t = a[d] * (qp - qm) / (2.0 * h[d])
-                # central minus the added diffusion nu_num = max(0, kappa |a_d| h_d - nu), at
-                # most the upwind scheme's |a_d| h_d/2 (module docstring)
-                up = 0.5 * ti.abs(a[d]) * h[d]
-                nu_num = ti.min(up, ti.max(0.0, 2.0 * kappa * up - mu / rho))
-                t -= nu_num * d2 / (h[d] * h[d])
-                adv += t
-                lap += d2 / (h[d] * h[d])
-            rhs = ef * (rho * q0 / dt - rho * adv + mu * lap - _grad_p(p, c, I, h[c], bc) + rho * gc) \
-                + bv[I]
+                    div += (_flux_across(c, d, q, nu, u, v, w, eps, eps_old, I, bc, h[d], rho, mu)
+                            - _flux_across(c, d, q, nu, u, v, w, eps, eps_old, I - _unit(d), bc, h[d],
+                                           rho, mu)) / h[d]
+            rhs = _face_eps(eps_u, c, I, bc) * rho * q[I] / dt - div \
+                + ef * (rho * gc - _grad_p(p, c, I, h[c], bc)) + bv[I]
             if ti.static(has_ib):
                 rhs += fib[I]
-            val = rhs / (ef * rho / dt + beta[I])
+            val = rhs / (_face_eps(eps_old, c, I, bc) * rho / dt + beta[I])
         qs[K] = val
 
 
 @ti.kernel
-def _predict(u: ti.template(), v: ti.template(), w: ti.template(), eps: ti.template(),
-             p: ti.template(), beta_x: ti.template(), beta_y: ti.template(),
-             beta_z: ti.template(), bv_x: ti.template(), bv_y: ti.template(),
-             bv_z: ti.template(), fx: ti.template(), fy: ti.template(), fz: ti.template(),
-             has_ib: ti.template(), bc: _BC, hx: float, hy: float, hz: float, rho: float,
-             mu: float, gx: float, gy: float, gz: float, dt: float, u_in: float,
-             u_star: ti.template(), v_star: ti.template(), w_star: ti.template()):
-    """Predictor (step 1). Reads u, v, w, eps, p, beta_*, bv_*, f_ib_* (if has_ib);
-    writes u_star, v_star, w_star (boundary faces: wall 0, inflow u_in/eps_f)."""
+def _predict(u: ti.template(), v: ti.template(), w: ti.template(), nu_x: ti.template(),
+             nu_y: ti.template(), nu_z: ti.template(), eps: ti.template(),
+             eps_old: ti.template(), eps_u: ti.template(), p: ti.template(),
+             beta_x: ti.template(), beta_y: ti.template(), beta_z: ti.template(),
+             bv_x: ti.template(), bv_y: ti.template(), bv_z: ti.template(), fx: ti.template(),
+             fy: ti.template(), fz: ti.template(), has_ib: ti.template(), bc: _BC, hx: float,
+             hy: float, hz: float, rho: float, mu: float, gx: float, gy: float, gz: float,
+             dt: float, u_in: float, u_star: ti.template(), v_star: ti.template(),
+             w_star: ti.template()):
+    """Predictor (step 1). Reads u, v, w, nu_* (the added diffusivity of _diffusivity), eps,
+    eps_old, eps_u, p, beta_*, bv_*, f_ib_* (if has_ib); writes u_star, v_star, w_star
+    (boundary faces: wall 0, inflow u_in/eps_f)."""
     h = ti.Vector([hx, hy, hz])
-    _predict_component(0, u, beta_x, bv_x, fx, has_ib, u, v, w, eps, p, bc, h, rho, mu, gx,
-                       dt, 0.0, u_star)
-    _predict_component(1, v, beta_y, bv_y, fy, has_ib, u, v, w, eps, p, bc, h, rho, mu, gy,
-                       dt, 0.0, v_star)
-    _predict_component(2, w, beta_z, bv_z, fz, has_ib, u, v, w, eps, p, bc, h, rho, mu, gz,
-                       dt, u_in, w_star)
+    _predict_component(0, u, nu_x, beta_x, bv_x, fx, has_ib, u, v, w, eps, eps_old, eps_u, p, bc, h,
+                       rho, mu, gx, dt, 0.0, u_star)
+    _predict_component(1, v, nu_y, beta_y, bv_y, fy, has_ib, u, v, w, eps, eps_old, eps_u, p, bc, h,
+                       rho, mu, gy, dt, 0.0, v_star)
+    _predict_component(2, w, nu_z, beta_z, bv_z, fz, has_ib, u, v, w, eps, eps_old, eps_u, p, bc, h,
+                       rho, mu, gz, dt, u_in, w_star)
 
 
 @ti.func
-def _coeff_component(c: ti.template(), eps: ti.template(), beta: ti.template(), rho, dt, bc,
-                     a: ti.template()):
+def _coeff_component(c: ti.template(), eps: ti.template(), eps_old: ti.template(),
+                     beta: ti.template(), rho, dt, bc, a: ti.template()):
     n = eps.shape[c]
     for K in ti.grouped(a):
         I = _periodic_face(bc, c, K, n)
         ef = _face_eps(eps, c, I, bc)
-        a[K] = ef * ef / (ef * rho / dt + beta[I])
+        a[K] = ef * ef / (_face_eps(eps_old, c, I, bc) * rho / dt + beta[I])
 
 
 @ti.kernel
@@ -443,13 +626,13 @@ def _assemble(eps: ti.template(), eps_old: ti.template(), u_star: ti.template(),
               beta_y: ti.template(), beta_z: ti.template(), bc: _BC, hx: float, hy: float,
               hz: float, rho: float, dt: float, a_x: ti.template(), a_y: ti.template(),
               a_z: ti.template(), b: ti.template(), pc: ti.template()):
-    """Pressure-correction problem (step 2): A_f = eps_f^2/(eps_f rho/dt + beta_f),
+    """Pressure-correction problem (step 2): A_f = eps_f^2/(eps_old_f rho/dt + beta_f),
     b = D(eps_f u*) + (eps - eps_old)/dt, p' = 0 (start value).
     Reads eps, eps_old, u_star, v_star, w_star, beta_*; writes a_x, a_y, a_z, b, pc."""
     h = ti.Vector([hx, hy, hz])
-    _coeff_component(0, eps, beta_x, rho, dt, bc, a_x)
-    _coeff_component(1, eps, beta_y, rho, dt, bc, a_y)
-    _coeff_component(2, eps, beta_z, rho, dt, bc, a_z)
+    _coeff_component(0, eps, eps_old, beta_x, rho, dt, bc, a_x)
+    _coeff_component(1, eps, eps_old, beta_y, rho, dt, bc, a_y)
+    _coeff_component(2, eps, eps_old, beta_z, rho, dt, bc, a_z)
     for I in ti.grouped(b):
         b[I] = _div_cell(eps, u_star, v_star, w_star, h, I, bc) + (eps[I] - eps_old[I]) / dt
         pc[I] = 0.0
@@ -468,32 +651,59 @@ def _div_cell(eps: ti.template(), u: ti.template(), v: ti.template(), w: ti.temp
 
 @ti.func
 def _correct_component(c: ti.template(), qs: ti.template(), eps: ti.template(),
-                       beta: ti.template(), pc: ti.template(), bc, h, rho, dt, q: ti.template()):
+                       eps_old: ti.template(), beta: ti.template(), pc: ti.template(), bc, h,
+                       rho, dt, q: ti.template()):
     n = eps.shape[c]
     for K in ti.grouped(q):
         I = _periodic_face(bc, c, K, n)
         kind = _face_kind(bc, c, I, n)
         val = qs[I]
         if kind == -1 or kind == OPEN:
-            ef = _face_eps(eps, c, I, bc)
-            val -= ef / (ef * rho / dt + beta[I]) * _grad_p(pc, c, I, h[c], bc)
+            val -= _face_eps(eps, c, I, bc) / (_face_eps(eps_old, c, I, bc) * rho / dt + beta[I]) \
+                * _grad_p(pc, c, I, h[c], bc)
         q[K] = val
 
 
 @ti.kernel
 def _correct(u_star: ti.template(), v_star: ti.template(), w_star: ti.template(),
-             eps: ti.template(), beta_x: ti.template(), beta_y: ti.template(),
-             beta_z: ti.template(), pc: ti.template(), bc: _BC, hx: float, hy: float,
-             hz: float, rho: float, dt: float, u: ti.template(), v: ti.template(),
-             w: ti.template(), p: ti.template()):
+             eps: ti.template(), eps_old: ti.template(), beta_x: ti.template(),
+             beta_y: ti.template(), beta_z: ti.template(), pc: ti.template(), bc: _BC,
+             hx: float, hy: float, hz: float, rho: float, dt: float, u: ti.template(),
+             v: ti.template(), w: ti.template(), p: ti.template(), eps_u: ti.template()):
     """Correction (step 3): u = u* - C_f G p' on predicted faces (u = u* on fixed ones),
-    p += p'. Reads u_star, v_star, w_star, eps, beta_*, pc; writes u, v, w; updates p."""
+    C_f = eps_f/(eps_old_f rho/dt + beta_f); p += p'; eps_u <- eps_old (the volume fraction the
+    new u's momentum is counted with). Reads u_star, v_star, w_star, eps, eps_old, beta_*, pc;
+    writes u, v, w, eps_u; updates p."""
     h = ti.Vector([hx, hy, hz])
-    _correct_component(0, u_star, eps, beta_x, pc, bc, h, rho, dt, u)
-    _correct_component(1, v_star, eps, beta_y, pc, bc, h, rho, dt, v)
-    _correct_component(2, w_star, eps, beta_z, pc, bc, h, rho, dt, w)
+    _correct_component(0, u_star, eps, eps_old, beta_x, pc, bc, h, rho, dt, u)
+    _correct_component(1, v_star, eps, eps_old, beta_y, pc, bc, h, rho, dt, v)
+    _correct_component(2, w_star, eps, eps_old, beta_z, pc, bc, h, rho, dt, w)
     for I in ti.grouped(p):
         p[I] += pc[I]
+        eps_u[I] = eps_old[I]
+
+
+@ti.func
+def _momentum_component(c: ti.template(), q: ti.template(), eps_u: ti.template(), bc,
+                        out: ti.template()):
+    n = eps_u.shape[c]
+    for K in ti.grouped(q):
+        kind = _face_kind(bc, c, K, n)
+        seam = bc[2 * c] == PERIODIC and K[c] == n  # face n is face 0: counted once
+        if (kind == -1 or kind == OPEN) and not seam:
+            out[c] += _face_eps(eps_u, c, K, bc) * q[K]
+
+
+@ti.kernel
+def _momentum(u: ti.template(), v: ti.template(), w: ti.template(), eps_u: ti.template(),
+              bc: _BC, out: ti.template()):
+    """out[c] = sum over the c-faces with a momentum equation of eps_u,f q_f (m/s; times
+    rho V_c: the gas momentum the scheme conserves). Reads u, v, w, eps_u; writes out."""
+    for c in ti.static(range(3)):
+        out[c] = 0.0
+    _momentum_component(0, u, eps_u, bc, out)
+    _momentum_component(1, v, eps_u, bc, out)
+    _momentum_component(2, w, eps_u, bc, out)
 
 
 @ti.kernel
@@ -559,6 +769,9 @@ class FlowSolver:
         bc = {f: ("dirichlet", 0.0) for f, k in zip(FACES, codes) if k == OPEN}
         self.pressure = PressureSolver(grid.shape, grid.h, bc=bc, method=solver, periodic=periodic)
         self._out = ti.field(float, ())
+        self._mom = ti.field(float, 3)
+        # the added diffusivity nu_num,d per face and direction, m^2/s (scratch of predict)
+        self._nu = tuple(ti.Vector.field(3, float, shape) for shape in grid.face_shapes)
         self.last_dt = None
 
     # ------------------------------------------------------------------ the step
@@ -571,21 +784,32 @@ class FlowSolver:
     def predict(self, dt: float, t: float = 0.0):
         """Step 1: u*, v*, w* into grid.u_star.. (inflow faces at U(t + dt))."""
         g = self.grid
-        _predict(g.u, g.v, g.w, g.eps, g.p, g.beta_x, g.beta_y, g.beta_z, g.bv_x, g.bv_y,
-                 g.bv_z, *self._ib_fields(), g.has_ib, ti.Vector(self.bc_codes, ti.i32),
-                 *g.h, self.rho, self.mu, *self.gravity, float(dt),
-                 inflow_velocity(self.inflow, t + dt), g.u_star, g.v_star, g.w_star)
+        bc = ti.Vector(self.bc_codes, ti.i32)
+        _diffusivity(g.u, g.v, g.w, bc, *g.h, self.mu / self.rho, float(dt), *self._nu)
+        _predict(g.u, g.v, g.w, *self._nu, g.eps, g.eps_old, g.eps_u, g.p, g.beta_x, g.beta_y,
+                 g.beta_z, g.bv_x, g.bv_y, g.bv_z, *self._ib_fields(), g.has_ib, bc, *g.h, self.rho,
+                 self.mu, *self.gravity, float(dt), inflow_velocity(self.inflow, t + dt), g.u_star,
+                 g.v_star, g.w_star)
+
+    def assemble(self, dt: float):
+        """Step 2's set-up: A_f, b and p' = 0 into the pressure solver's fields."""
+        g, s = self.grid, self.pressure
+        _assemble(g.eps, g.eps_old, g.u_star, g.v_star, g.w_star, g.beta_x, g.beta_y, g.beta_z,
+                  ti.Vector(self.bc_codes, ti.i32), *g.h, self.rho, float(dt), s.a_x, s.a_y, s.a_z, s.b,
+                  s.p)
+
+    def correct(self, dt: float):
+        """Step 3: u = u* - C_f G p', p += p', eps_u <- eps_old (after the pressure solve)."""
+        g, s = self.grid, self.pressure
+        _correct(g.u_star, g.v_star, g.w_star, g.eps, g.eps_old, g.beta_x, g.beta_y, g.beta_z, s.p,
+                 ti.Vector(self.bc_codes, ti.i32), *g.h, self.rho, float(dt), g.u, g.v, g.w, g.p, g.eps_u)
 
     def project(self, dt: float, t: float = 0.0):
         """Steps 2-3: solve for p', correct u, v, w and p. Returns (iterations, rel_residual).
         Raises pressure.SolverNotConverged when the solve misses tol."""
-        g, s = self.grid, self.pressure
-        h = g.h
-        _assemble(g.eps, g.eps_old, g.u_star, g.v_star, g.w_star, g.beta_x, g.beta_y, g.beta_z,
-                  ti.Vector(self.bc_codes, ti.i32), *h, self.rho, float(dt), s.a_x, s.a_y, s.a_z, s.b, s.p)
-        iters, res = s.solve(tol=self.tol, max_iter=self.max_iter)
-        _correct(g.u_star, g.v_star, g.w_star, g.eps, g.beta_x, g.beta_y, g.beta_z, s.p,
-                 ti.Vector(self.bc_codes, ti.i32), *h, self.rho, float(dt), g.u, g.v, g.w, g.p)
+        self.assemble(dt)
+        iters, res = self.pressure.solve(tol=self.tol, max_iter=self.max_iter)
+        self.correct(dt)
         self.last_dt = float(dt)
         return iters, res
 
@@ -599,11 +823,12 @@ class FlowSolver:
     def set_uniform(self, velocity=(0.0, 0.0, 0.0), pressure: float = 0.0, eps=None,
                     t: float = 0.0):
         """Every face velocity = velocity (m/s), then the boundary values (walls 0, inflow
-        U(t)/eps_f); p = pressure (Pa); eps and eps_old = eps when given."""
+        U(t)/eps_f); p = pressure (Pa); eps, eps_old and eps_u = eps when given."""
         g = self.grid
         if eps is not None:
             g.eps.fill(float(eps))
             g.eps_old.fill(float(eps))
+            g.eps_u.fill(float(eps))
         g.p.fill(float(pressure))
         e = g.eps.to_numpy()
         for c, f in enumerate((g.u, g.v, g.w)):
@@ -633,6 +858,14 @@ class FlowSolver:
         g = self.grid
         _max_div(g.eps, g.eps_old, g.u, g.v, g.w, ti.Vector(self.bc_codes, ti.i32), *g.h, dt, self._out)
         return float(self._out[None])
+
+    def momentum(self) -> np.ndarray:
+        """The gas's total momentum per axis, N s: rho V_c sum_f eps_u,f q_f over the faces with a
+        momentum equation (interior, open, a periodic axis's face 0 once; not the walls and the
+        inflow plate), the sum the predictor's time derivative conserves (module docstring)."""
+        g = self.grid
+        _momentum(g.u, g.v, g.w, g.eps_u, ti.Vector(self.bc_codes, ti.i32), self._mom)
+        return self.rho * g.cell_volume * self._mom.to_numpy()
 
     def pressure_drop(self) -> float:
         """p on the z- face minus p on the z+ face, Pa (what a manometer across the column reads,

@@ -7,6 +7,8 @@ its centre is ((i+1/2) hx, (j+1/2) hy, (k+1/2) hz).
 Cell-centred fields (nx, ny, nz):
     eps      gas volume fraction epsilon (from the beads; 1 without beads)
     eps_old  epsilon at the previous flow step (for d(eps)/dt in continuity)
+    eps_u    the epsilon the gas momentum of u is counted with: the eps_old of the flow step
+             that produced u (the time derivative's old coefficient, physics/fluid/flow.py)
     p        pressure, Pa (includes the hydrostatic part)
     div      scratch: divergence / pressure right-hand side
 Face fields, the normal velocity component on the faces normal to each axis:
@@ -43,6 +45,7 @@ class Grid:
         self.cell_volume = float(np.prod(self.h))
         f = lambda shape: ti.field(float, shape)  # noqa: E731
         self.eps, self.eps_old, self.p, self.div = f(self.shape), f(self.shape), f(self.shape), f(self.shape)
+        self.eps_u = f(self.shape)
         fx, fy, fz = (nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1)
         self.face_shapes = (fx, fy, fz)
         self.u, self.v, self.w = f(fx), f(fy), f(fz)
@@ -54,3 +57,4 @@ class Grid:
             self.f_ib_x, self.f_ib_y, self.f_ib_z = f(fx), f(fy), f(fz)
         self.eps.fill(1.0)
         self.eps_old.fill(1.0)
+        self.eps_u.fill(1.0)
