@@ -74,7 +74,8 @@ class Simulation:
             row.update(pressure_iterations=int(it), pressure_residual=float(res),
                        voidage_clamped=int(exch.clamped()),
                        pressure_drop=flow.pressure_drop(),
-                       mean_voidage=float(grid.eps.to_numpy().mean()))
+                       mean_voidage=float(grid.eps.to_numpy().mean()),
+                       gas_momentum=flow.momentum())
         return row
 
     def intruder_row(self) -> dict:
