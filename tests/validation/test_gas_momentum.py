@@ -1,0 +1,155 @@
+"""The gas momentum equation is conservative: gas plus beads balance to round-off.
+
+References:
+- Momentum budget (Newton's second law for the whole system): a box periodic in x and y with
+  free-slip walls at z- and z+ only (the walls push along z alone; the beads stay clear of
+  them), gravity g = (0.7, -0.4, 0) m/s^2, 64 loose beads moving at random (0.2 m/s) through gas
+  that starts at u = (0.3, -0.2, 0) m/s, 40 flow steps. Along x and y nothing but gravity acts
+  on the whole, so the change of the total momentum (beads, with the half kick velocity Verlet
+  owes them, plus the gas's sum_f rho eps_u,f q_f V_c, FlowSolver.momentum) equals the impulse of
+  gravity, sum of M_beads g dt over the DEM steps plus rho g sum_c eps_c V_c dt_f over the flow
+  steps. Tolerance: 1e-12 of the summed magnitudes sum_a m_a |v_a| + sum_f rho eps_f |q_f| V_c
+  + |impulse| (round-off of some 10^3 terms over 40 steps; the advective-form scheme this
+  replaced misses it by 4e-5 here).
+- Free-stream preservation: a uniform flow through a fixed voidage field that varies only
+  transversally to it (eps(y, z) for a flow along x, eps(z) for a flow along x and y), no drag,
+  no gravity: the flow stays uniform to round-off (1e-13 of U) over 20 steps, because the
+  momentum fluxes are advected by the face fluxes of the continuity equation.
+- The run file: /series/gas_momentum of a run of the same periodic box holds the gas's momentum
+  per axis (N s) at every series row, the last row equal (1e-12) to FlowSolver.momentum() of
+  the model advanced to the same step in this process.
+"""
+import h5py
+import numpy as np
+import pytest
+
+from dpib_taichi import cli
+from dpib_taichi.physics.fluid.flow import FlowSolver
+from dpib_taichi.physics.fluid.grid import Grid
+from dpib_taichi.scene import toml_text
+from tests.support import scene_from, started_model
+
+RHO = 1.2
+GRAVITY = [0.7, -0.4, 0.0]
+GAS0 = (0.3, -0.2)
+BOX = [0.0064, 0.0064, 0.0128]
+
+
+def periodic_box(end=1.0, output=None):
+    """The budget's scene as a dict: 64 beads in a loose cube, periodic x and y, free-slip z walls."""
+    rng = np.random.default_rng(1)
+    g = (np.arange(4) - 1.5) * 0.7e-3
+    pos = np.array([[0.0032 + x, 0.0032 + y, 0.0064 + z] for x in g for y in g for z in g])
+    vel = rng.normal(0.0, 0.2, size=pos.shape)
+    data = dict(name="budget",
+                domain=dict(size=BOX, walls=["z-", "z+"], periodic=["x", "y"], gravity=GRAVITY),
+                particles=dict(diameter=5e-4, density=2500.0, positions=pos.tolist(), velocities=vel.tolist()),
+                contact=dict(k_n=100.0, e_n=0.9, e_t=0.33, friction=0.1), time=dict(end=end),
+                fluid=dict(density=RHO, viscosity=1.8e-5, cells=[4, 4, 8], tolerance=1e-10,
+                           side_walls="free-slip"))
+    if output:
+        data["output"] = output
+    return data
+
+
+def _scene(data):
+    return scene_from(data["domain"], data["particles"], data["contact"], data["time"],
+                      output=data.get("output"), fluid=data["fluid"], name=data["name"])
+
+
+def _beads(m):
+    """sum_a m_a v_a + (dt/2) sum_a f_ext,a (the half kick of the gas force velocity Verlet still
+    owes at a step end), and sum_a m_a |v_a|, per axis."""
+    n = m.dem.n[None]
+    mass = m.dem.mass.to_numpy()[:n, None]
+    v = m.dem.v.to_numpy()[:n]
+    return (mass * v).sum(0) + 0.5 * m.dt * m.dem.f_ext.to_numpy()[:n].sum(0), (mass * np.abs(v)).sum(0)
+
+
+def _gas_magnitude(m):
+    g = m.gas.grid
+    e = g.eps_u.to_numpy()
+    ex = 0.5 * (e + np.roll(e, 1, axis=0))
+    ey = 0.5 * (e + np.roll(e, 1, axis=1))
+    return RHO * g.cell_volume * np.array([(ex * np.abs(g.u.to_numpy()[:-1])).sum(),
+                                           (ey * np.abs(g.v.to_numpy()[:, :-1])).sum(), 0.0])
+
+
+def test_total_momentum_balances_gravity_to_round_off():
+    m = started_model(_scene(periodic_box()))
+    grid, flow = m.gas.grid, m.gas.flow
+    grid.u.fill(GAS0[0])
+    grid.v.fill(GAS0[1])
+    g = np.array(GRAVITY)
+    n = m.dem.n[None]
+    mass = float(m.dem.mass.to_numpy()[:n].sum())
+    pb, _ = _beads(m)
+    p0 = pb + flow.momentum()
+    impulse = np.zeros(3)
+    flow_steps = 40
+    for _ in range(flow_steps):
+        for sub in range(m.n_sub):
+            m.step()
+            if sub == 0:  # the flow step just taken: its gravity on the gas, eps of this step
+                impulse += m.n_sub * m.dt * RHO * grid.cell_volume * grid.eps.to_numpy().sum() * g
+            impulse += m.dt * mass * g
+    pb, sb = _beads(m)
+    pg = flow.momentum()
+    x = m.dem.x.to_numpy()[:n, 2]
+    assert x.min() > 0.0015 and x.max() < BOX[2] - 0.0015, "the beads touched a wall"
+    scale = sb + _gas_magnitude(m) + np.abs(impulse)
+    err = (pb + pg - p0 - impulse)[:2] / scale[:2]
+    print(f"\n{flow_steps} flow steps of {m.n_sub} DEM steps: change - impulse, relative to the "
+          f"summed magnitudes: x {err[0]:.2e}, y {err[1]:.2e}; gas momentum {pg[:2]} N s, "
+          f"impulse {impulse[:2]} N s")
+    assert np.all(np.abs(impulse[:2]) > 1e-3 * scale[:2])  # gravity's impulse is not negligible
+    assert np.all(np.abs(err) < 1e-12), err
+
+
+@pytest.fixture(scope="module")
+def free_grid():
+    grid = Grid((4, 6, 5), (0.004, 0.006, 0.005), periodic=("x", "y"))
+    flow = FlowSolver(grid, RHO, 1.8e-5, gravity=(0.0, 0.0, 0.0), walls=("z-", "z+"), free_slip=True,
+                      tol=1e-12)
+    return grid, flow
+
+
+@pytest.mark.parametrize("velocity, depends_on", [((0.4, 0.0, 0.0), "yz"), ((0.4, -0.3, 0.0), "z")])
+def test_free_stream_through_a_transverse_voidage_gradient(free_grid, velocity, depends_on):
+    grid, flow = free_grid
+    nx, ny, nz = grid.shape
+    j, k = np.meshgrid(np.arange(ny), np.arange(nz), indexing="ij")
+    eps = 0.45 + 0.5 * (k / (nz - 1)) ** 2 + (0.04 * np.sin(2 * np.pi * j / ny) if "y" in depends_on else 0.0)
+    eps = np.broadcast_to(eps, (nx, ny, nz)).copy()
+    flow.set_uniform(velocity, eps=1.0)
+    for f in (grid.eps, grid.eps_old, grid.eps_u):
+        f.from_numpy(eps)
+    for f in (grid.beta_x, grid.beta_y, grid.beta_z, grid.bv_x, grid.bv_y, grid.bv_z):
+        f.fill(0.0)
+    dt = 2e-4
+    for s in range(20):
+        flow.step(dt, s * dt)
+    dev = max(np.abs(q.to_numpy() - velocity[c]).max() for c, q in enumerate((grid.u, grid.v)))
+    w = np.abs(grid.w.to_numpy()).max()
+    print(f"\nuniform {velocity} m/s through eps({depends_on}) in [{eps.min():.2f}, {eps.max():.2f}]: "
+          f"max |u - U| = {dev:.1e}, max |w| = {w:.1e} m/s after 20 steps")
+    assert dev < 1e-13 * 0.4 and w < 1e-13 * 0.4
+
+
+def test_gas_momentum_series_in_the_run_file(tmp_path):
+    data = periodic_box(end=0.003, output=dict(series_interval=0.001, snapshot_interval=0.003))
+    scene = tmp_path / "budget.toml"
+    scene.write_text(toml_text.dumps(data))
+    out = tmp_path / "run"
+    assert cli.main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    with h5py.File(out / "run.h5", "r") as f:
+        steps = np.asarray(f["series/step"])
+        pg = np.asarray(f["series/gas_momentum"])
+    assert pg.shape == (len(steps), 3) and pg.dtype == np.float64
+    m = started_model(_scene(data))
+    for _ in range(int(steps[-1])):
+        m.step()
+    ref = m.gas.flow.momentum()
+    print(f"\n/series/gas_momentum at step {steps[-1]}: {pg[-1]} N s; in process {ref}")
+    assert np.abs(pg[-1]).max() > 0.0
+    assert np.allclose(pg[-1], ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
