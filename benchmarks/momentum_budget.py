@@ -7,22 +7,21 @@ The box (6.4 x 6.4 x 12.8 mm, 4 x 4 x 8 cells by default) is periodic in x and y
 z+ and free-slip gas there; no gravity. Nothing outside acts along x or y: the walls push along
 z only (the beads stay clear of them), so the x and y components of
 
-    P = sum_beads m_a v_a + sum_x-faces rho eps_f u_f V_c   (and likewise v on the y-faces)
+    P = sum_beads m_a v_a + rho V_c sum_f eps_u,f q_f   (u on the x-faces, v on the y-faces)
 
-are constants of the continuous model (eps_f: the mean of the two cells beside the face, as
-physics/fluid/flow.py defines it; a periodic axis's face n is face 0, counted once). The beads
+are constants of the model (the gas's part is FlowSolver.momentum(), the sum its momentum
+equation conserves: eps_u,f is the face mean of the voidage the time derivative counts u with,
+physics/fluid/flow.py; a periodic axis's face n is face 0, counted once). The beads
 start as a loose cloud in the middle with random velocities (0.2 m/s), the gas at rest or, with
 --gas-speed U, at u = U along x. P is taken at the end of each flow step's DEM substeps (the
 beads' part with the half kick velocity Verlet owes them: bead_momentum), and its change is
 printed against two scales: sum_a m_a |v_a| at the start and the gas's own momentum |P_gas|.
 
-What this measures is the scheme, not round-off. The drag exchanged is exact
-(test_coupled_momentum), and so are the pressure forces along a periodic axis: the beads'
--V_a (grad p)_a and the gas's -eps_f (G p)_f V_c add up to -sum_f (G p)_f V_c = 0 over a period
-(coupling/exchange.py, "Pressure"; the last two columns print both). What is left is the gas's
-own: its momentum is integrated in the advective form (eps_f rho du/dt + eps_f rho (u . grad) u
-= ...), which equals the conservative form only through the continuity equation, and its
-viscous term is mu eps_f lap(u); neither sums to zero over the grid where eps varies.
+The drag exchanged is exact (test_coupled_momentum), and so are the pressure forces along a
+periodic axis: the beads' -V_a (grad p)_a and the gas's -eps_f (G p)_f V_c add up to
+-sum_f (G p)_f V_c = 0 over a period (coupling/exchange.py, "Pressure"; the last two columns
+print both). The gas's momentum equation is in conservative form (face fluxes that cancel
+between neighbouring control volumes), so what is left is round-off.
 
 Writes the table into the results page DIR/momentum.md.
 """
@@ -38,16 +37,9 @@ def face_eps(eps, axis):
     return 0.5 * (eps + np.roll(eps, 1, axis=axis))
 
 
-def gas_momentum(grid, rho):
-    """sum over the faces of rho eps_f u_f V_c for the x and y components (N s)."""
-    eps = grid.eps.to_numpy()
-    out = []
-    for axis, comp in ((0, grid.u), (1, grid.v)):
-        q = comp.to_numpy()
-        n = grid.shape[axis]
-        q = np.take(q, range(n), axis=axis)  # face n is face 0 on a periodic axis
-        out.append(rho * (face_eps(eps, axis) * q).sum() * grid.cell_volume)
-    return np.array(out)
+def gas_momentum(flow):
+    """The gas's momentum along x and y (N s): FlowSolver.momentum()."""
+    return flow.momentum()[:2]
 
 
 def pressure_forces(grid, exch, n):
@@ -119,7 +111,7 @@ def main(argv=None):
         for sub in range(m.n_sub):
             m.step()
             if sub == m.n_sub - 1:  # the end of the flow step's substeps
-                pg, pb = gas_momentum(grid, rho), bead_momentum(m.dem, m.dt)
+                pg, pb = gas_momentum(m.gas.flow), bead_momentum(m.dem, m.dt)
                 tot = pg + pb
                 if p0 is None:
                     p0 = tot
@@ -147,8 +139,8 @@ def main(argv=None):
             f"velocity Verlet owes them) plus gas, at the end of each flow step, against its first value; "
             f"scale: sum m|v| of the beads = {scale_beads:.3e} N s. Beads clear of the walls throughout: "
             f"{'yes' if clear else 'no'}. The pressure forces of gas and beads cancel along the periodic "
-            "axes to round-off; what drift is left is the gas's advective-form momentum equation and its "
-            "mu eps_f lap(u) viscous term, whose grid sums do not vanish where eps varies.\n\n" + text)
+            "axes to round-off, and the gas's momentum equation is in conservative form (its face fluxes "
+            "cancel between neighbouring control volumes): the drift left is round-off.\n\n" + text)
     path = harness.write_section("momentum", "Gas + beads momentum in a periodic box", body,
                                  harness.command("momentum_budget", argv), machine, "Momentum budget",
                                  out=a.out)
