@@ -10,8 +10,8 @@ session's Taichi, sharing the DEM kernels of model.build(reuse=True)); the f32 c
 in a child process (Taichi's precision is fixed per process).
 
 Measured (2-core CPU, f64): binary collision e_n 1.91 / 1.94, t_c 2.01 / 2.00 (bead-bead /
-bead-wall); Poisson 2.01 (max), 2.03 (RMS); channel 2.00; Ergun -0.80% / -2.17% (layer mean,
-3 / 2 mm), -3.25% / -2.22% (core); IB drag at Re = 50 +12.9% / +8.9% (D/h 4 / 5).
+bead-wall); Poisson 2.01 (max), 2.03 (RMS); channel 2.00; Ergun -0.76% / -2.12% (layer mean,
+3 / 2 mm), -3.25% / -2.21% (core); IB drag at Re = 50 +7.6% / +4.5% (D/h 4 / 5).
 """
 import json
 import os
@@ -154,12 +154,12 @@ def test_ib_drag_within_issue_bound():
     8 D/U from uniform flow. No order is promised (the retraction is calibrated; the signed
     error can change sign along D/h), so what is asserted is issue 4's criterion at its
     resolution, |C_D/C_SN - 1| < 10% at D/h = 5, and that the error at D/h = 5 is below the one
-    at D/h = 4 (measured +12.9% at D/h 4, +8.9% at D/h 5).
+    at D/h = 4 (measured +7.6% at D/h 4, +4.5% at D/h 5).
 
     The D/h = 5 run is tests/validation/test_ib_sphere_drag.py's Re = 50 case (40 x 40 x 64
     cells, 8 D/U), run once for both: its checks are here too: steady (C_D changed under 1%
     over the last D/U; measured -0.12%) and no-slip held after the projection (slip below 5%
-    of U; measured 3.9%)."""
+    of U; measured 3.8%)."""
     ref = ib_drag.schiller_naumann(IB_RE)
     runs = {}
     for dh in (4.0, 5.0):

@@ -20,8 +20,10 @@ Tolerance (the issue's): |u_peak/u_max - 1| < 10% at D/h = 5 (CI), < 5% at D/h =
 run must also pass the peak (the speed has fallen again at the end time).
 
 Measured (2-core CPU shared with other work, f64; MEASURED below has the wall times):
-    D/h = 5: E2 u_peak = 0.05954 m/s (+4.3%) at t = 1.46 s; E4 0.12134 m/s (-1.0%) at t = 0.95 s
+    D/h = 5: E2 u_peak = 0.05964 m/s (+4.4%) at t = 1.51 s; E4 0.12524 m/s (+2.1%) at t = 0.96 s
     D/h = 8: E2 0.05959 m/s (+4.4%) at t = 1.47 s;           E4 0.12563 m/s (+2.5%) at t = 0.94 s
+    (D/h = 8 and the sensitivities with the gas momentum in advective form; at D/h = 5 that form
+    gave E2 0.05954 m/s, E4 0.12134 m/s)
     sensitivity, E2 at D/h = 5: half the flow step 0.05869 m/s (+2.8%: the explicit coupling's
     time error is 1.5% at the scene's step); r_d = 0.3 instead of 0.5: 0.05432 m/s (-4.9%).
 E4 used to miss at both resolutions (-13.5% at D/h = 5, -9.1% at D/h = 8; xfail until then):
@@ -44,7 +46,7 @@ import pytest
 from dpib_taichi.validation.ten_cate import FINE, SCENES, U_MAX, settle  # noqa: F401
 
 # measured u_peak (m/s) and the wall time of the run (2-core CPU, compile included)
-MEASURED = {("E2", 5): (0.05954, "45 s"), ("E4", 5): (0.12134, "23 s"),
+MEASURED = {("E2", 5): (0.05964, "45 s"), ("E4", 5): (0.12524, "23 s"),
             ("E2", 8): (0.05959, "260 s"), ("E4", 8): (0.12563, "158 s")}
 
 
