@@ -92,8 +92,9 @@ half a cell out) the gas feels -eps (grad p) with that face's own one-sided grad
 budget is not -(grad p)_f V_c (negligible while the beads stay below the freeboard).
 Interpolating the face gradients with the face weights instead (as the drag's) left gas and
 beads a net pressure force of the order of the beads' own in a loose cloud, and the total
-momentum drifting by ~3% of the gas's in 40 flow steps; what drifts now comes from the gas's
-advective form and its viscous term alone.
+momentum drifting by ~3% of the gas's in 40 flow steps. With these weights and the gas momentum
+equation in conservative form (physics/fluid/flow.py) gas and beads balance to round-off along a
+periodic axis (tests/validation/test_gas_momentum.py).
 
 Determinism: the scatters (voidage, spread) use float atomic adds, so the last bits of eps,
 beta and bv depend on the thread count and scheduling (README, Model and numerics,
