@@ -74,8 +74,9 @@ q_-, q_+ the two c-faces the CV face separates (along d). The first term is the 
 central; the second the viscous flux eps mu dq/dx_d plus the added numerical diffusion (below) as
 a flux, eps_e the voidage on the CV face (the cell's for d = c; the mean of the four cells around
 the edge for d != c; both from grid.eps) and nu_num,e the mean of the two faces' nu_num,d. Each CV
-face has one flux, computed by one function of its (wrapped) index, so the fluxes of two
-neighbouring CVs cancel to the bit and sum_f over the grid leaves the box faces only.
+face has one flux, computed once (:func:`_fluxes`, by one function of its wrapped index) and
+read by both CVs it separates, so the fluxes of two neighbouring CVs cancel to the bit and
+sum_f over the grid leaves the box faces only.
 
 With a uniform u = U: (q_- + q_+)/2 = U and q_+ - q_- = 0 on every CV face, the flux divergence is
 rho U sum_d [M_d(I) - M_d(I - e_d)]/h_d = -rho U (eps^n_f - eps^{n-1}_f)/dt (+ residual), and the
@@ -552,12 +553,43 @@ def _diffusivity(u: ti.template(), v: ti.template(), w: ti.template(), bc: _BC, 
 
 
 @ti.func
-def _predict_component(c: ti.template(), q: ti.template(), nu: ti.template(),
-                       beta: ti.template(), bv: ti.template(), fib: ti.template(),
-                       has_ib: ti.template(), u: ti.template(), v: ti.template(),
-                       w: ti.template(), eps: ti.template(), eps_old: ti.template(),
-                       eps_u: ti.template(), p: ti.template(), bc, h, rho, mu, gc, dt,
-                       u_in, qs: ti.template()):
+def _fluxes_component(c: ti.template(), q: ti.template(), nu: ti.template(), u: ti.template(),
+                      v: ti.template(), w: ti.template(), eps: ti.template(),
+                      eps_old: ti.template(), bc, h, rho, mu, phi_x: ti.template(),
+                      phi_y: ti.template(), phi_z: ti.template()):
+    for d in ti.static(range(3)):
+        phi = ti.static((phi_x, phi_y, phi_z)[d])
+        for J in ti.grouped(phi):
+            if ti.static(d == c):
+                phi[J] = _flux_along(c, q, nu, u, v, w, eps, eps_old, J, bc, h[c], rho, mu)
+            else:
+                phi[J] = _flux_across(c, d, q, nu, u, v, w, eps, eps_old, J, bc, h[d], rho, mu)
+
+
+@ti.kernel
+def _fluxes(u: ti.template(), v: ti.template(), w: ti.template(), nu_x: ti.template(),
+            nu_y: ti.template(), nu_z: ti.template(), eps: ti.template(), eps_old: ti.template(),
+            bc: _BC, hx: float, hy: float, hz: float, rho: float, mu: float, pxx: ti.template(),
+            pxy: ti.template(), pxz: ti.template(), pyx: ti.template(), pyy: ti.template(),
+            pyz: ti.template(), pzx: ti.template(), pzy: ti.template(), pzz: ti.template()):
+    """The momentum fluxes Phi_d of u^n through every control-volume face, once each (module
+    docstring, "Momentum fluxes"): p<c><d> for component c across direction d (pxy: u across
+    y), indexed by the c-face index whose upper CV face it is (index -1 along d: the lower face
+    of index 0), so each flux is computed once and the two control volumes sharing it read the
+    same bits. Reads u, v, w, nu_* (the added diffusivity of _diffusivity), eps, eps_old;
+    writes pxx .. pzz."""
+    h = ti.Vector([hx, hy, hz])
+    _fluxes_component(0, u, nu_x, u, v, w, eps, eps_old, bc, h, rho, mu, pxx, pxy, pxz)
+    _fluxes_component(1, v, nu_y, u, v, w, eps, eps_old, bc, h, rho, mu, pyx, pyy, pyz)
+    _fluxes_component(2, w, nu_z, u, v, w, eps, eps_old, bc, h, rho, mu, pzx, pzy, pzz)
+
+
+@ti.func
+def _predict_component(c: ti.template(), q: ti.template(), phi_x: ti.template(),
+                       phi_y: ti.template(), phi_z: ti.template(), beta: ti.template(),
+                       bv: ti.template(), fib: ti.template(), has_ib: ti.template(),
+                       eps: ti.template(), eps_old: ti.template(), eps_u: ti.template(),
+                       p: ti.template(), bc, h, rho, gc, dt, u_in, qs: ti.template()):
     n = eps.shape[c]
     for K in ti.grouped(qs):
         I = _periodic_face(bc, c, K, n)
@@ -572,14 +604,8 @@ def _predict_component(c: ti.template(), q: ti.template(), nu: ti.template(),
             # sum_d (Phi_d(upper) - Phi_d(lower))/h_d: the momentum leaving the control volume
             div = 0.0
             for d in ti.static(range(3)):
-                if ti.static(d == c):
-                    div += (_flux_along(c, q, nu, u, v, w, eps, eps_old, I, bc, h[c], rho, mu)
-                            - _flux_along(c, q, nu, u, v, w, eps, eps_old, I - _unit(c), bc, h[c], rho,
-                                          mu)) / h[c]
-                else:
-                    div += (_flux_across(c, d, q, nu, u, v, w, eps, eps_old, I, bc, h[d], rho, mu)
-                            - _flux_across(c, d, q, nu, u, v, w, eps, eps_old, I - _unit(d), bc, h[d],
-                                           rho, mu)) / h[d]
+                phi = ti.static((phi_x, phi_y, phi_z)[d])
+                div += (phi[I] - phi[I - _unit(d)]) / h[d]
             rhs = _face_eps(eps_u, c, I, bc) * rho * q[I] / dt - div \
                 + ef * (rho * gc - _grad_p(p, c, I, h[c], bc)) + bv[I]
             if ti.static(has_ib):
@@ -589,25 +615,25 @@ def _predict_component(c: ti.template(), q: ti.template(), nu: ti.template(),
 
 
 @ti.kernel
-def _predict(u: ti.template(), v: ti.template(), w: ti.template(), nu_x: ti.template(),
-             nu_y: ti.template(), nu_z: ti.template(), eps: ti.template(),
-             eps_old: ti.template(), eps_u: ti.template(), p: ti.template(),
+def _predict(u: ti.template(), v: ti.template(), w: ti.template(), pxx: ti.template(),
+             pxy: ti.template(), pxz: ti.template(), pyx: ti.template(), pyy: ti.template(),
+             pyz: ti.template(), pzx: ti.template(), pzy: ti.template(), pzz: ti.template(),
+             eps: ti.template(), eps_old: ti.template(), eps_u: ti.template(), p: ti.template(),
              beta_x: ti.template(), beta_y: ti.template(), beta_z: ti.template(),
              bv_x: ti.template(), bv_y: ti.template(), bv_z: ti.template(), fx: ti.template(),
              fy: ti.template(), fz: ti.template(), has_ib: ti.template(), bc: _BC, hx: float,
-             hy: float, hz: float, rho: float, mu: float, gx: float, gy: float, gz: float,
-             dt: float, u_in: float, u_star: ti.template(), v_star: ti.template(),
-             w_star: ti.template()):
-    """Predictor (step 1). Reads u, v, w, nu_* (the added diffusivity of _diffusivity), eps,
-    eps_old, eps_u, p, beta_*, bv_*, f_ib_* (if has_ib); writes u_star, v_star, w_star
-    (boundary faces: wall 0, inflow u_in/eps_f)."""
+             hy: float, hz: float, rho: float, gx: float, gy: float, gz: float, dt: float,
+             u_in: float, u_star: ti.template(), v_star: ti.template(), w_star: ti.template()):
+    """Predictor (step 1). Reads u, v, w, pxx .. pzz (the fluxes of _fluxes), eps, eps_old, eps_u, p,
+    beta_*, bv_*, f_ib_* (if has_ib); writes u_star, v_star, w_star (boundary faces: wall 0,
+    inflow u_in/eps_f)."""
     h = ti.Vector([hx, hy, hz])
-    _predict_component(0, u, nu_x, beta_x, bv_x, fx, has_ib, u, v, w, eps, eps_old, eps_u, p, bc, h,
-                       rho, mu, gx, dt, 0.0, u_star)
-    _predict_component(1, v, nu_y, beta_y, bv_y, fy, has_ib, u, v, w, eps, eps_old, eps_u, p, bc, h,
-                       rho, mu, gy, dt, 0.0, v_star)
-    _predict_component(2, w, nu_z, beta_z, bv_z, fz, has_ib, u, v, w, eps, eps_old, eps_u, p, bc, h,
-                       rho, mu, gz, dt, u_in, w_star)
+    _predict_component(0, u, pxx, pxy, pxz, beta_x, bv_x, fx, has_ib, eps, eps_old, eps_u, p,
+                       bc, h, rho, gx, dt, 0.0, u_star)
+    _predict_component(1, v, pyx, pyy, pyz, beta_y, bv_y, fy, has_ib, eps, eps_old, eps_u, p,
+                       bc, h, rho, gy, dt, 0.0, v_star)
+    _predict_component(2, w, pzx, pzy, pzz, beta_z, bv_z, fz, has_ib, eps, eps_old, eps_u, p,
+                       bc, h, rho, gz, dt, u_in, w_star)
 
 
 @ti.func
@@ -772,6 +798,17 @@ class FlowSolver:
         self._mom = ti.field(float, 3)
         # the added diffusivity nu_num,d per face and direction, m^2/s (scratch of predict)
         self._nu = tuple(ti.Vector.field(3, float, shape) for shape in grid.face_shapes)
+        # the momentum fluxes through the control-volume faces (scratch of predict): component c
+        # across direction d at [3 c + d] (pxx, pxy, .. of _fluxes), one more entry along d
+        # (index -1: the first lower face)
+        self._phi = []
+        for c in range(3):
+            for d in range(3):
+                shape = list(grid.face_shapes[c])
+                shape[d] += 1
+                offset = [0, 0, 0]
+                offset[d] = -1
+                self._phi.append(ti.field(float, tuple(shape), offset=tuple(offset)))
         self.last_dt = None
 
     # ------------------------------------------------------------------ the step
@@ -786,10 +823,11 @@ class FlowSolver:
         g = self.grid
         bc = ti.Vector(self.bc_codes, ti.i32)
         _diffusivity(g.u, g.v, g.w, bc, *g.h, self.mu / self.rho, float(dt), *self._nu)
-        _predict(g.u, g.v, g.w, *self._nu, g.eps, g.eps_old, g.eps_u, g.p, g.beta_x, g.beta_y,
+        _fluxes(g.u, g.v, g.w, *self._nu, g.eps, g.eps_old, bc, *g.h, self.rho, self.mu, *self._phi)
+        _predict(g.u, g.v, g.w, *self._phi, g.eps, g.eps_old, g.eps_u, g.p, g.beta_x, g.beta_y,
                  g.beta_z, g.bv_x, g.bv_y, g.bv_z, *self._ib_fields(), g.has_ib, bc, *g.h, self.rho,
-                 self.mu, *self.gravity, float(dt), inflow_velocity(self.inflow, t + dt), g.u_star,
-                 g.v_star, g.w_star)
+                 *self.gravity, float(dt), inflow_velocity(self.inflow, t + dt), g.u_star, g.v_star,
+                 g.w_star)
 
     def assemble(self, dt: float):
         """Step 2's set-up: A_f, b and p' = 0 into the pressure solver's fields."""
