@@ -25,12 +25,13 @@ SIZES = {"f64": 8, "i64": 8, "f32": 4, "i32": 4, "u8": 1}
 class Field:
     """One field of a table: attribute name, element type ("real" | "i32" | "f64" | ...),
     shape (() for a 0-d field), vector components (0: a scalar field), placement group (a
-    one-dimensional shape)."""
+    one-dimensional shape), index offset (() for none; not with a group)."""
     name: str
     dtype: str
     shape: tuple = ()
     n: int = 0
     group: str = ""
+    offset: tuple = ()
 
 
 def real_bytes(precision: str) -> int:
@@ -60,7 +61,9 @@ def allocate(owner, table):
             fld = ti.Vector.field(f.n, dtype) if f.n else ti.field(dtype)
             groups.setdefault(f.group, (f.shape, []))[1].append(fld)
         else:
-            fld = ti.Vector.field(f.n, dtype, f.shape) if f.n else ti.field(dtype, f.shape)
+            off = tuple(f.offset) if f.offset else None
+            fld = (ti.Vector.field(f.n, dtype, f.shape, offset=off) if f.n
+                   else ti.field(dtype, f.shape, offset=off))
         setattr(owner, f.name, fld)
     for shape, members in groups.values():
         if len(shape) != 1:

@@ -9,8 +9,8 @@ block. The bounds are the design's:
 - a DEM step: 1 (the list-rebuild flag the drift sets; physics/dem/lists.py);
 - a flow step on a small grid: 1 more (the one-launch pressure solve's result);
 - a guard: 4 (the flags, the diagnostic sums, the intruder's packed state, the clamped cells);
-- a series row with the intruder's row: 5 (the sums with max overlap and escapes, the intruder,
-  and the gas's clamped cells, pressure drop and mean voidage).
+- a series row with the intruder's row: 6 (the sums with max overlap and escapes, the intruder,
+  and the gas's clamped cells, pressure drop, mean voidage and momentum).
 """
 import importlib
 
@@ -95,4 +95,4 @@ def test_reads_per_step(monkeypatch, sim):
 def test_reads_per_guard_and_row(monkeypatch, sim):
     reads = Reads(monkeypatch)
     assert reads(sim.guard) <= 4
-    assert reads(lambda: (sim.series_row(), sim.intruder_row())) <= 5
+    assert reads(lambda: (sim.series_row(), sim.intruder_row())) <= 6

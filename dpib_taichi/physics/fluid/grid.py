@@ -7,6 +7,8 @@ its centre is ((i+1/2) hx, (j+1/2) hy, (k+1/2) hz).
 Cell-centred fields (nx, ny, nz):
     eps      gas volume fraction epsilon (from the beads; 1 without beads)
     eps_old  epsilon at the previous flow step (for d(eps)/dt in continuity)
+    eps_u    the epsilon the gas momentum of u is counted with: the eps_old of the flow step
+             that produced u (the time derivative's old coefficient, physics/fluid/flow.py)
     p        pressure, Pa (includes the hydrostatic part)
     div      scratch: divergence / pressure right-hand side
 Face fields, the normal velocity component on the faces normal to each axis:
@@ -49,3 +51,4 @@ class Grid:
         allocate(self, grid_fields(self.shape, self.has_ib))
         self.eps.fill(1.0)
         self.eps_old.fill(1.0)
+        self.eps_u.fill(1.0)

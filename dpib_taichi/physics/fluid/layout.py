@@ -20,11 +20,11 @@ def face_shapes(cells) -> tuple:
 
 
 def grid_fields(cells, ib: bool) -> list:
-    """grid.py: eps, eps_old, p, div per cell; u, v, w, u_star, v_star, w_star, beta_x/y/z,
-    bv_x/y/z on faces, and with an intruder f_ib_x/y/z."""
+    """grid.py: eps, eps_old, eps_u (the eps_old of the step that made u), p, div per cell; u, v,
+    w, u_star, v_star, w_star, beta_x/y/z, bv_x/y/z on faces, and with an intruder f_ib_x/y/z."""
     shape = tuple(int(c) for c in cells)
     fx, fy, fz = face_shapes(shape)
-    r = [Field(k, "real", shape) for k in ("eps", "eps_old", "p", "div")]
+    r = [Field(k, "real", shape) for k in ("eps", "eps_old", "eps_u", "p", "div")]
     for names in (("u", "v", "w"), ("u_star", "v_star", "w_star"), ("beta_x", "beta_y", "beta_z"),
                   ("bv_x", "bv_y", "bv_z")) + ((("f_ib_x", "f_ib_y", "f_ib_z"),) if ib else ()):
         r += [Field(k, "real", s) for k, s in zip(names, (fx, fy, fz))]
@@ -83,10 +83,28 @@ def pressure_fields(shape, method: str, per, serial_below: int, cpu: bool = True
     return r
 
 
+def flow_fields(cells) -> list:
+    """flow.py, the FlowSolver's own fields: _out (a 0-d result), _mom (the gas momentum, 3),
+    and the predictor's scratch: _nu0.._nu2, the added diffusivity per face and direction (a
+    3-vector per face of each component), and _phi0.._phi8, the momentum flux of component c
+    across direction d at [3 c + d], with one more entry along d (index -1: the first lower
+    face)."""
+    fs = face_shapes(tuple(int(c) for c in cells))
+    r = [Field("_out", "real", ()), Field("_mom", "real", (3,))]
+    r += [Field(f"_nu{c}", "real", fs[c], 3) for c in range(3)]
+    for c in range(3):
+        for d in range(3):
+            shape = list(fs[c])
+            shape[d] += 1
+            offset = [0, 0, 0]
+            offset[d] = -1
+            r.append(Field(f"_phi{3 * c + d}", "real", tuple(shape), offset=tuple(offset)))
+    return r
+
+
 def gas_bytes(cells, method: str, periodic, ib: bool, real: int, cpu: bool = True) -> int:
-    """Bytes of a scene's gas: the Grid, the FlowSolver (its one 0-d field) and its PressureSolver."""
+    """Bytes of a scene's gas: the Grid, the FlowSolver and its PressureSolver."""
     per = [1 if "xyz"[a] in periodic else 0 for a in range(3)]
     serial_below = SERIAL_BELOW if cpu else SERIAL_BELOW_GPU
-    table = grid_fields(cells, ib) + [Field("_out", "real", ())] + pressure_fields(cells, method, per, serial_below,
-                                                                                   cpu)
+    table = grid_fields(cells, ib) + flow_fields(cells) + pressure_fields(cells, method, per, serial_below, cpu)
     return field_bytes(table, real)
