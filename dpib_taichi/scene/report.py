@@ -11,10 +11,8 @@ import math
 
 import numpy as np
 
-from ..coupling.layout import exchange_fields, ib_fields
 from ..physics.dem.constants import NEIGHBOURS
 from ..physics.dem.layout import dem_capacities, dem_fields
-from ..physics.fluid.layout import gas_bytes
 from ..physics.layout import field_bytes, intruder_fields, real_bytes
 from . import derived as dv
 
@@ -29,6 +27,7 @@ MEASURED_COUPLED_THROUGHPUT = 2.6e6
 def grid_bytes(cells, precision: str, solver: str = "mgpcg", periodic=(), ib: bool = False) -> int:
     """Bytes of the gas (the Grid, the FlowSolver and its PressureSolver on the CPU), counted
     from the tables they allocate from (physics/fluid/layout.py)."""
+    from ..physics.fluid.layout import gas_bytes  # here: a scene without gas imports nothing of it
     return gas_bytes(cells, solver, periodic, ib, real_bytes(precision))
 
 
@@ -48,6 +47,8 @@ def memory_parts(d: dict, n_beads: int, cells, n_markers: int | None = None) -> 
         parts["intruder"] = field_bytes(intruder_fields(), real)
     if fluid:
         f = d["fluid"]
+        from ..coupling.layout import exchange_fields, ib_fields  # (only a scene with gas)
+        from ..physics.fluid.layout import gas_bytes
         parts["gas"] = gas_bytes(f["cells"], f["solver"], d["domain"]["periodic"], intruder, real)
         parts["exchange"] = field_bytes(exchange_fields(N, f["cells"]), real)
         if intruder and n_markers is not None:
