@@ -140,9 +140,17 @@ for eps = 1) does not amplify. Frozen coefficients (eps steady and uniform, so e
 eps, and a uniform advecting velocity a, F = eps a), the flux divergence per direction is
 eps rho [a_d (q_{+d} - q_{-d})/(2 h_d) - (nu + nu_num,d) (q_{+d} - 2 q + q_{-d})/h_d^2]: the
 scheme is, there, central differences minus an added diffusion nu_num,d >= 0 (m^2/s) on top of
-the viscous nu = mu/rho. A varying eps in time changes the factor of u^n to eps_u,f/eps_old,f,
-which the CV's continuity equation balances against the mass-flux divergence (a uniform flow is
-kept exactly, above), so a mode's growth is that of the frozen analysis. With the advecting
+the viscous nu = mu/rho. A varying eps in time multiplies u^n by eps_u,f/eps_old,f, and the
+mass fluxes then differ between the two CV faces along d, M_d,+- = M_d +- dM_d/2 with
+sum_d dM_d/h_d = -(eps_old,f - eps_u,f)/dt (the CV's continuity). For a mode exp(i sum_d
+theta_d x_d/h_d) this adds dt sum_d dM_d (1 - cos theta_d)/(2 h_d eps_old,f) to the frozen
+factor: zero for the uniform mode (theta = 0, which continuity balances exactly, above), while
+the grid-scale (checkerboard) mode theta_d = pi, which the central flux does not carry
+(qbar = 0), keeps the factor 1 - (eps_old,f - eps_u,f)/eps_old,f = eps_u,f/eps_old,f per step.
+That is not the frozen analysis's factor, but it is no instability:
+the product over steps telescopes, prod_n eps^{n-1}_f/eps^n_f = eps_f(start)/eps_f(end) <=
+1/eps_min, a bounded change of the mode's amplitude (its momentum eps_f q is what is kept),
+whatever the number of steps. With the advecting
 velocity a_d at a face (the component itself for d = c, else the mean of the four nearest
 d-faces), a Fourier mode exp(i sum_d theta_d x_d/h_d) has the amplification factor::
 
