@@ -19,6 +19,8 @@ References:
   per axis (N s) at every series row, the last row equal (1e-12) to FlowSolver.momentum() of
   the model advanced to the same step in this process.
 """
+import warnings
+
 import h5py
 import numpy as np
 import pytest
@@ -153,3 +155,26 @@ def test_gas_momentum_series_in_the_run_file(tmp_path):
     print(f"\n/series/gas_momentum at step {steps[-1]}: {pg[-1]} N s; in process {ref}")
     assert np.abs(pg[-1]).max() > 0.0
     assert np.allclose(pg[-1], ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
+def test_a_changed_flow_step_with_moving_voidage_warns(free_grid):
+    """The free stream's exactness assumes a constant flow step (flow.py docstring): predict
+    warns when dt changes while eps_u != eps_old, and not while eps is steady."""
+    grid, flow = free_grid
+    nx, ny, nz = grid.shape
+    k = np.arange(nz)
+    eps = np.broadcast_to(0.6 + 0.02 * k, (nx, ny, nz)).copy()
+    flow.set_uniform((0.4, 0.0, 0.0), eps=0.7)
+    for f in (grid.beta_x, grid.beta_y, grid.beta_z, grid.bv_x, grid.bv_y, grid.bv_z):
+        f.fill(0.0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        flow.step(1e-4)
+        flow.step(2e-4)  # eps steady: no warning
+        assert not caught
+        grid.eps.from_numpy(eps - eps.mean() + 0.7)  # the voidage moves, its mean kept (closed in z)
+        flow.step(2e-4)  # eps_u = 0.7 = eps_old: no warning
+        assert not caught
+        grid.eps_old.copy_from(grid.eps)
+        flow.step(1e-4)  # eps_u (0.7) != eps_old, dt halved: warns
+    assert len(caught) == 1 and "differs from the previous flow step" in str(caught[0].message)

@@ -85,6 +85,21 @@ stays uniform wherever eps varies in space and time, to the solver's residual (e
 steady: fixed beads). Advecting with u instead of eps u, or taking grid.eps and grid.eps_old in the
 time derivative (their difference is not what D(F) balances), would not.
 
+Two assumptions of that exactness, which the caller keeps (the model does):
+
+* a constant flow step: the CV's continuity equation holds over the previous step's dt_prev,
+  (eps^n_f - eps^{n-1}_f)/dt_prev + D(F) = r, while the time derivative divides by this step's dt;
+  with dt != dt_prev a uniform flow through moving beads changes by -U (eps^n_f - eps^{n-1}_f)
+  (1 - dt/dt_prev)/eps^n_f in the step. The momentum balance does not depend on it (the time
+  derivative telescopes whatever dt is). model.py keeps dt_f = n_sub dt fixed; FlowSolver.predict
+  warns once when dt differs from the previous flow step's while eps_u != eps_old (not checked
+  after set_uniform, which starts a new history).
+* the three voidages rolled together: code that writes grid.eps_old by hand (a new state, a
+  restart) must write grid.eps_u as well, normally eps_u = eps_old (u then has no history; the
+  correction sets eps_u <- eps_old after every step, set_uniform(eps=) and Model.set_state do
+  the same); an eps_u left from another state makes the first step's time derivative, and
+  FlowSolver.momentum, count u^n with that other voidage.
+
 At the box faces:
 
 * a wall across d != c: F_d = 0 there, and (q_- + q_+)/2 = 0 (no-slip ghost -q) or the diffusive
@@ -242,6 +257,7 @@ their compiled predictor. Kernels list the fields they read and write (inputs fi
 last). Nothing leaves the device inside a step except the pressure solver's convergence checks.
 """
 import math
+import warnings
 
 import numpy as np
 import taichi as ti
@@ -753,6 +769,14 @@ def _max_div(eps: ti.template(), eps_old: ti.template(), u: ti.template(), v: ti
         ti.atomic_max(out[None], ti.abs(r))
 
 
+@ti.kernel
+def _max_diff(a: ti.template(), b: ti.template(), out: ti.template()):
+    """out[None] = max over cells of |a - b|. Reads a, b; writes out."""
+    out[None] = 0.0
+    for I in ti.grouped(a):
+        ti.atomic_max(out[None], ti.abs(a[I] - b[I]))
+
+
 # ----------------------------------------------------------------------------- the solver
 
 class FlowSolver:
@@ -818,6 +842,8 @@ class FlowSolver:
                 offset[d] = -1
                 self._phi.append(ti.field(float, tuple(shape), offset=tuple(offset)))
         self.last_dt = None
+        self._dt_prev = None  # dt of the flow step that produced u (None: no such step)
+        self._dt_warned = False
 
     # ------------------------------------------------------------------ the step
     def _ib_fields(self):
@@ -826,8 +852,28 @@ class FlowSolver:
             return g.f_ib_x, g.f_ib_y, g.f_ib_z
         return g.beta_x, g.beta_y, g.beta_z  # placeholders, not read (has_ib = False)
 
+    def _check_dt(self, dt: float):
+        """Warn once when dt differs from the flow step that produced u while eps changes in
+        time (eps_u != eps_old): the free-stream exactness assumes a constant flow step (module
+        docstring); the momentum balance does not."""
+        prev = self._dt_prev
+        if self._dt_warned or prev is None or abs(dt - prev) <= 1e-12 * max(dt, prev):
+            return
+        g = self.grid
+        _max_diff(g.eps_u, g.eps_old, self._out)
+        diff = float(self._out[None])
+        if diff > 0.0:
+            self._dt_warned = True
+            warnings.warn(f"FlowSolver: dt = {dt:.6g} s differs from the previous flow step's "
+                          f"{prev:.6g} s while the voidage changes in time (max |eps_u - eps_old| = "
+                          f"{diff:.3g}): a uniform flow is then kept only to O(1 - dt/dt_prev); "
+                          "keep the flow step constant (the momentum balance holds either way)",
+                          RuntimeWarning, stacklevel=3)
+
     def predict(self, dt: float, t: float = 0.0):
-        """Step 1: u*, v*, w* into grid.u_star.. (inflow faces at U(t + dt))."""
+        """Step 1: u*, v*, w* into grid.u_star.. (inflow faces at U(t + dt)). Warns once when dt
+        is not the previous flow step's while eps_u != eps_old (module docstring)."""
+        self._check_dt(float(dt))
         g = self.grid
         bc = ti.Vector(self.bc_codes, ti.i32)
         _diffusivity(g.u, g.v, g.w, bc, *g.h, self.mu / self.rho, float(dt), *self._nu)
@@ -849,6 +895,7 @@ class FlowSolver:
         g, s = self.grid, self.pressure
         _correct(g.u_star, g.v_star, g.w_star, g.eps, g.eps_old, g.beta_x, g.beta_y, g.beta_z, s.p,
                  ti.Vector(self.bc_codes, ti.i32), *g.h, self.rho, float(dt), g.u, g.v, g.w, g.p, g.eps_u)
+        self._dt_prev = float(dt)
 
     def project(self, dt: float, t: float = 0.0):
         """Steps 2-3: solve for p', correct u, v, w and p. Returns (iterations, rel_residual).
@@ -860,7 +907,10 @@ class FlowSolver:
         return iters, res
 
     def step(self, dt: float, t: float = 0.0):
-        """One flow step t -> t + dt (grid.eps_old, eps, beta_*, bv_* set by the caller).
+        """One flow step t -> t + dt (grid.eps_old, eps, beta_*, bv_* set by the caller; eps_u is
+        the previous step's eps_old, which the correction leaves there: a caller that writes
+        eps_old by hand writes eps_u too). dt should be the previous step's (a uniform flow is kept
+        exactly only then; predict warns otherwise, module docstring).
         Returns (iterations, rel_residual) of the pressure solve."""
         self.predict(dt, t)
         return self.project(dt, t)
@@ -869,8 +919,10 @@ class FlowSolver:
     def set_uniform(self, velocity=(0.0, 0.0, 0.0), pressure: float = 0.0, eps=None,
                     t: float = 0.0):
         """Every face velocity = velocity (m/s), then the boundary values (walls 0, inflow
-        U(t)/eps_f); p = pressure (Pa); eps, eps_old and eps_u = eps when given."""
+        U(t)/eps_f); p = pressure (Pa); eps, eps_old and eps_u = eps when given. Starts a new
+        history: the next step's dt is not compared with an earlier one."""
         g = self.grid
+        self._dt_prev = None
         if eps is not None:
             g.eps.fill(float(eps))
             g.eps_old.fill(float(eps))

@@ -8,7 +8,9 @@ Cell-centred fields (nx, ny, nz):
     eps      gas volume fraction epsilon (from the beads; 1 without beads)
     eps_old  epsilon at the previous flow step (for d(eps)/dt in continuity)
     eps_u    the epsilon the gas momentum of u is counted with: the eps_old of the flow step
-             that produced u (the time derivative's old coefficient, physics/fluid/flow.py)
+             that produced u (the time derivative's old coefficient, physics/fluid/flow.py);
+             between flow steps it equals eps_old, so code that writes eps_old by hand
+             writes eps_u too (normally the same values)
     p        pressure, Pa (includes the hydrostatic part)
     div      scratch: divergence / pressure right-hand side
 Face fields, the normal velocity component on the faces normal to each axis:
