@@ -14,7 +14,13 @@ References:
 - Free-stream preservation: a uniform flow through a fixed voidage field that varies only
   transversally to it (eps(y, z) for a flow along x, eps(z) for a flow along x and y), no drag,
   no gravity: the flow stays uniform to round-off (1e-13 of U) over 20 steps, because the
-  momentum fluxes are advected by the face fluxes of the continuity equation.
+  momentum fluxes are advected by the face fluxes of the continuity equation. And with the
+  voidage changing in time (eps_u, eps_old, eps all different, varying along x, y and z): u^n = U
+  uniform satisfied the previous step's continuity, (eps_old - eps_u)/dt + D(eps_old,f U) = 0,
+  which fixes eps_u = eps_old + dt D(eps_old,f U); one predictor step then gives u* = U to 1e-13
+  of U. This tells the time-level pairing apart: the derivative must join eps_u and eps_old (the
+  two voidages that continuity joins); swapping them, or pairing eps with eps_old, misses U by
+  about U |eps_old - eps_u|/eps, here 0.14 to 0.25 of U.
 - The run file: /series/gas_momentum of a run of the same periodic box holds the gas's momentum
   per axis (N s) at every series row, the last row equal (1e-12) to FlowSolver.momentum() of
   the model advanced to the same step in this process.
@@ -135,6 +141,40 @@ def test_free_stream_through_a_transverse_voidage_gradient(free_grid, velocity, 
     w = np.abs(grid.w.to_numpy()).max()
     print(f"\nuniform {velocity} m/s through eps({depends_on}) in [{eps.min():.2f}, {eps.max():.2f}]: "
           f"max |u - U| = {dev:.1e}, max |w| = {w:.1e} m/s after 20 steps")
+    assert dev < 1e-13 * 0.4 and w < 1e-13 * 0.4
+
+
+@pytest.mark.parametrize("velocity", [(0.4, 0.0, 0.0), (0.4, -0.3, 0.0)])
+def test_free_stream_through_a_voidage_changing_in_time(free_grid, velocity):
+    grid, flow = free_grid
+    nx, ny, nz = grid.shape
+    hx, hy, _ = grid.h
+    rng = np.random.default_rng(3)
+    i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    e_old = (0.6 + 0.15 * np.sin(2 * np.pi * (i + 0.3) / nx) + 0.1 * np.cos(2 * np.pi * j / ny)
+             + 0.1 * k / (nz - 1))
+    dt = 1e-3
+    # the previous step's continuity with u^n = U: eps_u = eps_old + dt D(eps_old,f U), the face
+    # eps the mean of the two cells (periodic x and y: across the seam too); w = 0 at the z walls
+    fx = 0.5 * (e_old + np.roll(e_old, 1, axis=0)) * velocity[0]
+    fy = 0.5 * (e_old + np.roll(e_old, 1, axis=1)) * velocity[1]
+    div = (np.roll(fx, -1, axis=0) - fx) / hx + (np.roll(fy, -1, axis=1) - fy) / hy
+    e_u = e_old + dt * div
+    e_new = e_old + 0.05 * rng.uniform(-1.0, 1.0, e_old.shape)
+    flow.set_uniform(velocity, eps=1.0)
+    grid.eps_u.from_numpy(e_u)
+    grid.eps_old.from_numpy(e_old)
+    grid.eps.from_numpy(e_new)
+    grid.p.fill(0.0)
+    for f in (grid.beta_x, grid.beta_y, grid.beta_z, grid.bv_x, grid.bv_y, grid.bv_z):
+        f.fill(0.0)
+    flow.predict(dt)
+    dev = max(np.abs(q.to_numpy() - velocity[c]).max() for c, q in enumerate((grid.u_star, grid.v_star)))
+    w = np.abs(grid.w_star.to_numpy()).max()
+    print(f"\nuniform {velocity} m/s, eps_old in [{e_old.min():.2f}, {e_old.max():.2f}], max |eps_old - eps_u| = "
+          f"{np.abs(e_old - e_u).max():.1e}, max |eps - eps_old| = {np.abs(e_new - e_old).max():.1e}: "
+          f"after one predictor step max |u* - U| = {dev:.1e}, max |w*| = {w:.1e} m/s")
+    assert np.abs(e_old - e_u).max() > 1e-2 and np.abs(e_new - e_old).max() > 1e-2  # all three differ
     assert dev < 1e-13 * 0.4 and w < 1e-13 * 0.4
 
 
