@@ -11,7 +11,7 @@ in a child process (Taichi's precision is fixed per process).
 
 Measured (2-core CPU, f64): binary collision e_n 1.91 / 1.94, t_c 2.01 / 2.00 (bead-bead /
 bead-wall); Poisson 2.01 (max), 2.03 (RMS); channel 2.00; Ergun -0.76% / -2.12% (layer mean,
-3 / 2 mm), -3.25% / -2.21% (core); IB drag at Re = 50 +7.6% / +4.5% (D/h 4 / 5).
+3 / 2 mm), -3.25% / -2.21% (core); IB drag at Re = 50 +7.78% / +4.65% (D/h 4 / 5).
 """
 import json
 import os
@@ -154,7 +154,7 @@ def test_ib_drag_within_issue_bound():
     8 D/U from uniform flow. No order is promised (the retraction is calibrated; the signed
     error can change sign along D/h), so what is asserted is issue 4's criterion at its
     resolution, |C_D/C_SN - 1| < 10% at D/h = 5, and that the error at D/h = 5 is below the one
-    at D/h = 4 (measured +7.6% at D/h 4, +4.5% at D/h 5).
+    at D/h = 4 (measured +7.78% at D/h 4, +4.65% at D/h 5).
 
     The D/h = 5 run is tests/validation/test_ib_sphere_drag.py's Re = 50 case (40 x 40 x 64
     cells, 8 D/U), run once for both: its checks are here too: steady (C_D changed under 1%
@@ -166,7 +166,9 @@ def test_ib_drag_within_issue_bound():
         cells = ib_drag.box_cells(dh, width=ib_drag.WIDTH, length=ib_drag.LENGTH[IB_RE])
         runs[dh] = ib_drag.run(IB_RE, cells=cells, t_end=ib_drag.T_END[IB_RE], dh=dh, rd=ib_drag.RD)
     err = {dh: abs(r["cd"] / ref - 1.0) for dh, r in runs.items()}
-    print(f"ib_drag: C_D {[(dh, r['cd']) for dh, r in runs.items()]}, SN {ref:.4f}")
+    print(f"ib_drag: C_D {[(dh, round(r['cd'], 4)) for dh, r in runs.items()]}, SN {ref:.4f}, errors "
+          f"{[format(r['cd'] / ref - 1.0, '+.2%') for r in runs.values()]}; D/h 5: drift {runs[5.0]['drift']:+.2%}, "
+          f"slip {runs[5.0]['slip'] / ib_drag.U:.1%} of U")
     assert err[5.0] < 0.10, err
     assert err[5.0] < err[4.0], err
     assert abs(runs[5.0]["drift"]) < 0.01, runs[5.0]["drift"]

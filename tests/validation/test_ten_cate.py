@@ -20,7 +20,7 @@ Tolerance (the issue's): |u_peak/u_max - 1| < 10% at D/h = 5 (CI), < 5% at D/h =
 run must also pass the peak (the speed has fallen again at the end time).
 
 Measured (2-core CPU shared with other work, f64; MEASURED below has the wall times):
-    D/h = 5: E2 u_peak = 0.05964 m/s (+4.4%) at t = 1.51 s; E4 0.12524 m/s (+2.1%) at t = 0.96 s
+    D/h = 5: E2 u_peak = 0.05964 m/s (+4.4%) at t = 1.51 s; E4 0.12515 m/s (+2.1%) at t = 0.96 s
     D/h = 8: E2 0.05959 m/s (+4.4%) at t = 1.47 s;           E4 0.12563 m/s (+2.5%) at t = 0.94 s
     (D/h = 8 and the sensitivities with the gas momentum in advective form; at D/h = 5 that form
     gave E2 0.05954 m/s, E4 0.12134 m/s)
@@ -46,7 +46,7 @@ import pytest
 from dpib_taichi.validation.ten_cate import FINE, SCENES, U_MAX, settle  # noqa: F401
 
 # measured u_peak (m/s) and the wall time of the run (2-core CPU, compile included)
-MEASURED = {("E2", 5): (0.05964, "45 s"), ("E4", 5): (0.12524, "23 s"),
+MEASURED = {("E2", 5): (0.05964, "106 s"), ("E4", 5): (0.12515, "34 s"),
             ("E2", 8): (0.05959, "260 s"), ("E4", 8): (0.12563, "158 s")}
 
 

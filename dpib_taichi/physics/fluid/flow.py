@@ -73,7 +73,8 @@ Through the CV face of M_d, per component q (the c-velocity) and direction d (Pa
 q_-, q_+ the two c-faces the CV face separates (along d). The first term is the advective flux,
 central; the second the viscous flux eps mu dq/dx_d plus the added numerical diffusion (below) as
 a flux, eps_e the voidage on the CV face (the cell's for d = c; the mean of the four cells around
-the edge for d != c; both from grid.eps) and nu_num,e the mean of the two faces' nu_num,d. Each CV
+the edge for d != c; both from grid.eps) and nu_num,e the larger of the two faces' nu_num,d
+(below, "Stability"). Each CV
 face has one flux, computed once (:func:`_fluxes`, by one function of its wrapped index) and
 read by both CVs it separates, so the fluxes of two neighbouring CVs cancel to the bit and
 sum_f over the grid leaves the box faces only.
@@ -205,9 +206,23 @@ nu, the peak settling speed 13.5% low at D/h = 5). The diagonal diffusion costs 
 smearing in a flow oblique to the grid (for a = (U, U, 0) and nu = 0 the net of nu_num and
 forward Euler's -dt/2 a a is U^2 dt across the flow, none along it); a tensor diffusivity
 (dt/2) a a (Dukowicz & Ramshaw 1979) would avoid that, with cross-derivative terms.
-In flux form each face's nu_num,d comes from its own a (:func:`_diffusivity`), and a CV face
-takes the mean of the two faces it separates (the face itself beyond a box face): one value
-per CV face, as conservation needs, and within the neighbours' bounds where a varies smoothly.
+In flux form each face's nu_num,d comes from its own a (:func:`_diffusivity`), and the CV face
+between faces f and f + e_d (the face itself beyond a box face) takes one value, as
+conservation needs: nu_e = max(nu_num,d(f), nu_num,d(f + e_d)). Why the larger: face f's
+diffusion is the difference of its two CV-face fluxes, [nu_+ (q_+ - q) - nu_- (q - q_-)]/h_d^2,
+whose symbol for a mode theta_d is -(nu_+ + nu_-)(1 - cos theta_d)/h_d^2 + i (nu_+ - nu_-)
+sin(theta_d)/h_d^2: frozen at f, the diffusivity the analysis above sees is the mean
+(nu_+ + nu_-)/2 (the imaginary part is a drift (nu_+ - nu_-)/h_d added to a_d, of the size of
+the change of nu_num over a cell). Condition (i) is met with equality by face f's own
+nu_num,d (kappa is its root), and C_d^2/D_d falls as D_d grows, so face f is stable if, per d,
+(nu_+ + nu_-)/2 >= nu_num,d(f). The mean of the faces, nu_+- = (nu_f + nu_f+-e_d)/2, gives
+nu_f/2 + (nu_f-e_d + nu_f+e_d)/4, below nu_f wherever face f needs more than its neighbours (a
+steep |a|: a boundary layer, the immersed boundary's shell), so (i) fails there; the larger of
+the two gives nu_+- >= nu_f, so (i) holds at every face for its own a. Condition (ii) holds as
+before: (nu_+ + nu_-)/2 is at most the largest nu_num,d of three neighbouring faces, each
+within kappa |a_d| h_d <= (C/2) |a_d| h_d and the upwind cap |a_d| h_d/2 with |a_d| <= u_max,
+which is all the bound via flow_dt uses. The cost is some more diffusion beside a peak of
+nu_num than each face's own value would add (the non-conservative form).
 
 Boundary conditions (per box face "x-", "x+", "y-", "y+", "z-", "z+")
 ---------------------------------------------------------------------
@@ -492,7 +507,7 @@ def _flux_along(c: ti.template(), q: ti.template(), nu: ti.template(), u: ti.tem
         hi = lo + _unit(c)  # <= face n, which on a periodic axis holds face 0's values
         m = 0.5 * (_mass_flux(eps_old, f, c, lo, bc) + _mass_flux(eps_old, f, c, hi, bc))
         qbar = 0.5 * (q[lo] + q[hi])
-        nu_e = 0.5 * (nu[lo][c] + nu[hi][c])
+        nu_e = ti.max(nu[lo][c], nu[hi][c])  # the larger: each face's own (i) holds (docstring)
         r = rho * m * qbar - eps[lo] * (mu + rho * nu_e) * (q[hi] - q[lo]) / hc
     else:
         # beyond an open face: ghost q = q_b (zero gradient), no diffusive flux, and the mass
@@ -534,10 +549,11 @@ def _flux_across(c: ti.template(), d: ti.template(), q: ti.template(), nu: ti.te
     # eps on the edge: the four cells around it (clamped onto the box)
     e = 0.25 * (eps[_wrap_cell(bc, d, lo, nd)] + eps[_wrap_cell(bc, d, hi, nd)]
                 + eps[_wrap_cell(bc, d, lo + ed, nd)] + eps[_wrap_cell(bc, d, hi + ed, nd)])
-    # nu_num on the edge: the mean of the two c-faces sharing it (the face itself beyond a box face)
+    # nu_num on the edge: the larger of the two c-faces sharing it (the face itself beyond a box
+    # face), so that each face's own condition (i) holds (module docstring, "Stability")
     na = _wrap_cell(bc, d, K, nd)
     nb = _wrap_cell(bc, d, K + ed, nd)
-    nu_e = 0.5 * (nu[na][d] + nu[nb][d])
+    nu_e = ti.max(nu[na][d], nu[nb][d])
     return rho * m * 0.5 * (q0 + q1) - e * (mu + rho * nu_e) * (q1 - q0) / hd
 
 
