@@ -73,7 +73,8 @@ Through the CV face of M_d, per component q (the c-velocity) and direction d (Pa
 q_-, q_+ the two c-faces the CV face separates (along d). The first term is the advective flux,
 central; the second the viscous flux eps mu dq/dx_d plus the added numerical diffusion (below) as
 a flux, eps_e the voidage on the CV face (the cell's for d = c; the mean of the four cells around
-the edge for d != c; both from grid.eps) and nu_num,e the mean of the two faces' nu_num,d. Each CV
+the edge for d != c; both from grid.eps) and nu_num,e the larger of the two faces' nu_num,d
+(below, "Stability"). Each CV
 face has one flux, computed once (:func:`_fluxes`, by one function of its wrapped index) and
 read by both CVs it separates, so the fluxes of two neighbouring CVs cancel to the bit and
 sum_f over the grid leaves the box faces only.
@@ -84,6 +85,21 @@ predictor gives eps^n_f u* = eps^{n-1}_f U + (eps^n_f - eps^{n-1}_f) U = eps^n_f
 stays uniform wherever eps varies in space and time, to the solver's residual (exactly where eps is
 steady: fixed beads). Advecting with u instead of eps u, or taking grid.eps and grid.eps_old in the
 time derivative (their difference is not what D(F) balances), would not.
+
+Two assumptions of that exactness, which the caller keeps (the model does):
+
+* a constant flow step: the CV's continuity equation holds over the previous step's dt_prev,
+  (eps^n_f - eps^{n-1}_f)/dt_prev + D(F) = r, while the time derivative divides by this step's dt;
+  with dt != dt_prev a uniform flow through moving beads changes by -U (eps^n_f - eps^{n-1}_f)
+  (1 - dt/dt_prev)/eps^n_f in the step. The momentum balance does not depend on it (the time
+  derivative telescopes whatever dt is). model.py keeps dt_f = n_sub dt fixed; FlowSolver.predict
+  warns once when dt differs from the previous flow step's while eps_u != eps_old (not checked
+  after set_uniform, which starts a new history).
+* the three voidages rolled together: code that writes grid.eps_old by hand (a new state, a
+  restart) must write grid.eps_u as well, normally eps_u = eps_old (u then has no history; the
+  correction sets eps_u <- eps_old after every step, set_uniform(eps=) and Model.set_state do
+  the same); an eps_u left from another state makes the first step's time derivative, and
+  FlowSolver.momentum, count u^n with that other voidage.
 
 At the box faces:
 
@@ -140,9 +156,17 @@ for eps = 1) does not amplify. Frozen coefficients (eps steady and uniform, so e
 eps, and a uniform advecting velocity a, F = eps a), the flux divergence per direction is
 eps rho [a_d (q_{+d} - q_{-d})/(2 h_d) - (nu + nu_num,d) (q_{+d} - 2 q + q_{-d})/h_d^2]: the
 scheme is, there, central differences minus an added diffusion nu_num,d >= 0 (m^2/s) on top of
-the viscous nu = mu/rho. A varying eps in time changes the factor of u^n to eps_u,f/eps_old,f,
-which the CV's continuity equation balances against the mass-flux divergence (a uniform flow is
-kept exactly, above), so a mode's growth is that of the frozen analysis. With the advecting
+the viscous nu = mu/rho. A varying eps in time multiplies u^n by eps_u,f/eps_old,f, and the
+mass fluxes then differ between the two CV faces along d, M_d,+- = M_d +- dM_d/2 with
+sum_d dM_d/h_d = -(eps_old,f - eps_u,f)/dt (the CV's continuity). For a mode exp(i sum_d
+theta_d x_d/h_d) this adds dt sum_d dM_d (1 - cos theta_d)/(2 h_d eps_old,f) to the frozen
+factor: zero for the uniform mode (theta = 0, which continuity balances exactly, above), while
+the grid-scale (checkerboard) mode theta_d = pi, which the central flux does not carry
+(qbar = 0), keeps the factor 1 - (eps_old,f - eps_u,f)/eps_old,f = eps_u,f/eps_old,f per step.
+That is not the frozen analysis's factor, but it is no instability:
+the product over steps telescopes, prod_n eps^{n-1}_f/eps^n_f = eps_f(start)/eps_f(end) <=
+1/eps_min, a bounded change of the mode's amplitude (its momentum eps_f q is what is kept),
+whatever the number of steps. With the advecting
 velocity a_d at a face (the component itself for d = c, else the mean of the four nearest
 d-faces), a Fourier mode exp(i sum_d theta_d x_d/h_d) has the amplification factor::
 
@@ -182,9 +206,23 @@ nu, the peak settling speed 13.5% low at D/h = 5). The diagonal diffusion costs 
 smearing in a flow oblique to the grid (for a = (U, U, 0) and nu = 0 the net of nu_num and
 forward Euler's -dt/2 a a is U^2 dt across the flow, none along it); a tensor diffusivity
 (dt/2) a a (Dukowicz & Ramshaw 1979) would avoid that, with cross-derivative terms.
-In flux form each face's nu_num,d comes from its own a (:func:`_diffusivity`), and a CV face
-takes the mean of the two faces it separates (the face itself beyond a box face): one value
-per CV face, as conservation needs, and within the neighbours' bounds where a varies smoothly.
+In flux form each face's nu_num,d comes from its own a (:func:`_diffusivity`), and the CV face
+between faces f and f + e_d (the face itself beyond a box face) takes one value, as
+conservation needs: nu_e = max(nu_num,d(f), nu_num,d(f + e_d)). Why the larger: face f's
+diffusion is the difference of its two CV-face fluxes, [nu_+ (q_+ - q) - nu_- (q - q_-)]/h_d^2,
+whose symbol for a mode theta_d is -(nu_+ + nu_-)(1 - cos theta_d)/h_d^2 + i (nu_+ - nu_-)
+sin(theta_d)/h_d^2: frozen at f, the diffusivity the analysis above sees is the mean
+(nu_+ + nu_-)/2 (the imaginary part is a drift (nu_+ - nu_-)/h_d added to a_d, of the size of
+the change of nu_num over a cell). Condition (i) is met with equality by face f's own
+nu_num,d (kappa is its root), and C_d^2/D_d falls as D_d grows, so face f is stable if, per d,
+(nu_+ + nu_-)/2 >= nu_num,d(f). The mean of the faces, nu_+- = (nu_f + nu_f+-e_d)/2, gives
+nu_f/2 + (nu_f-e_d + nu_f+e_d)/4, below nu_f wherever face f needs more than its neighbours (a
+steep |a|: a boundary layer, the immersed boundary's shell), so (i) fails there; the larger of
+the two gives nu_+- >= nu_f, so (i) holds at every face for its own a. Condition (ii) holds as
+before: (nu_+ + nu_-)/2 is at most the largest nu_num,d of three neighbouring faces, each
+within kappa |a_d| h_d <= (C/2) |a_d| h_d and the upwind cap |a_d| h_d/2 with |a_d| <= u_max,
+which is all the bound via flow_dt uses. The cost is some more diffusion beside a peak of
+nu_num than each face's own value would add (the non-conservative form).
 
 Boundary conditions (per box face "x-", "x+", "y-", "y+", "z-", "z+")
 ---------------------------------------------------------------------
@@ -234,6 +272,7 @@ their compiled predictor. Kernels list the fields they read and write (inputs fi
 last). Nothing leaves the device inside a step except the pressure solver's convergence checks.
 """
 import math
+import warnings
 
 import numpy as np
 import taichi as ti
@@ -470,7 +509,7 @@ def _flux_along(c: ti.template(), q: ti.template(), nu: ti.template(), u: ti.tem
         hi = lo + _unit(c)  # <= face n, which on a periodic axis holds face 0's values
         m = 0.5 * (_mass_flux(eps_old, f, c, lo, bc) + _mass_flux(eps_old, f, c, hi, bc))
         qbar = 0.5 * (q[lo] + q[hi])
-        nu_e = 0.5 * (nu[lo][c] + nu[hi][c])
+        nu_e = ti.max(nu[lo][c], nu[hi][c])  # the larger: each face's own (i) holds (docstring)
         r = rho * m * qbar - eps[lo] * (mu + rho * nu_e) * (q[hi] - q[lo]) / hc
     else:
         # beyond an open face: ghost q = q_b (zero gradient), no diffusive flux, and the mass
@@ -512,10 +551,11 @@ def _flux_across(c: ti.template(), d: ti.template(), q: ti.template(), nu: ti.te
     # eps on the edge: the four cells around it (clamped onto the box)
     e = 0.25 * (eps[_wrap_cell(bc, d, lo, nd)] + eps[_wrap_cell(bc, d, hi, nd)]
                 + eps[_wrap_cell(bc, d, lo + ed, nd)] + eps[_wrap_cell(bc, d, hi + ed, nd)])
-    # nu_num on the edge: the mean of the two c-faces sharing it (the face itself beyond a box face)
+    # nu_num on the edge: the larger of the two c-faces sharing it (the face itself beyond a box
+    # face), so that each face's own condition (i) holds (module docstring, "Stability")
     na = _wrap_cell(bc, d, K, nd)
     nb = _wrap_cell(bc, d, K + ed, nd)
-    nu_e = 0.5 * (nu[na][d] + nu[nb][d])
+    nu_e = ti.max(nu[na][d], nu[nb][d])
     return rho * m * 0.5 * (q0 + q1) - e * (mu + rho * nu_e) * (q1 - q0) / hd
 
 
@@ -747,6 +787,14 @@ def _max_div(eps: ti.template(), eps_old: ti.template(), u: ti.template(), v: ti
         ti.atomic_max(out[None], ti.abs(r))
 
 
+@ti.kernel
+def _max_diff(a: ti.template(), b: ti.template(), out: ti.template()):
+    """out[None] = max over cells of |a - b|. Reads a, b; writes out."""
+    out[None] = 0.0
+    for I in ti.grouped(a):
+        ti.atomic_max(out[None], ti.abs(a[I] - b[I]))
+
+
 # ----------------------------------------------------------------------------- the solver
 
 class FlowSolver:
@@ -802,6 +850,8 @@ class FlowSolver:
         self._nu = tuple(getattr(self, f"_nu{c}") for c in range(3))
         self._phi = [getattr(self, f"_phi{k}") for k in range(9)]
         self.last_dt = None
+        self._dt_prev = None  # dt of the flow step that produced u (None: no such step)
+        self._dt_warned = False
 
     # ------------------------------------------------------------------ the step
     def _ib_fields(self):
@@ -810,8 +860,28 @@ class FlowSolver:
             return g.f_ib_x, g.f_ib_y, g.f_ib_z
         return g.beta_x, g.beta_y, g.beta_z  # placeholders, not read (has_ib = False)
 
+    def _check_dt(self, dt: float):
+        """Warn once when dt differs from the flow step that produced u while eps changes in
+        time (eps_u != eps_old): the free-stream exactness assumes a constant flow step (module
+        docstring); the momentum balance does not."""
+        prev = self._dt_prev
+        if self._dt_warned or prev is None or abs(dt - prev) <= 1e-12 * max(dt, prev):
+            return
+        g = self.grid
+        _max_diff(g.eps_u, g.eps_old, self._out)
+        diff = float(self._out[None])
+        if diff > 0.0:
+            self._dt_warned = True
+            warnings.warn(f"FlowSolver: dt = {dt:.6g} s differs from the previous flow step's "
+                          f"{prev:.6g} s while the voidage changes in time (max |eps_u - eps_old| = "
+                          f"{diff:.3g}): a uniform flow is then kept only to O(1 - dt/dt_prev); "
+                          "keep the flow step constant (the momentum balance holds either way)",
+                          RuntimeWarning, stacklevel=3)
+
     def predict(self, dt: float, t: float = 0.0):
-        """Step 1: u*, v*, w* into grid.u_star.. (inflow faces at U(t + dt))."""
+        """Step 1: u*, v*, w* into grid.u_star.. (inflow faces at U(t + dt)). Warns once when dt
+        is not the previous flow step's while eps_u != eps_old (module docstring)."""
+        self._check_dt(float(dt))
         g = self.grid
         bc = ti.Vector(self.bc_codes, ti.i32)
         _diffusivity(g.u, g.v, g.w, bc, *g.h, self.mu / self.rho, float(dt), *self._nu)
@@ -833,6 +903,7 @@ class FlowSolver:
         g, s = self.grid, self.pressure
         _correct(g.u_star, g.v_star, g.w_star, g.eps, g.eps_old, g.beta_x, g.beta_y, g.beta_z, s.p,
                  ti.Vector(self.bc_codes, ti.i32), *g.h, self.rho, float(dt), g.u, g.v, g.w, g.p, g.eps_u)
+        self._dt_prev = float(dt)
 
     def project(self, dt: float, t: float = 0.0):
         """Steps 2-3: solve for p', correct u, v, w and p. Returns (iterations, rel_residual).
@@ -844,7 +915,10 @@ class FlowSolver:
         return iters, res
 
     def step(self, dt: float, t: float = 0.0):
-        """One flow step t -> t + dt (grid.eps_old, eps, beta_*, bv_* set by the caller).
+        """One flow step t -> t + dt (grid.eps_old, eps, beta_*, bv_* set by the caller; eps_u is
+        the previous step's eps_old, which the correction leaves there: a caller that writes
+        eps_old by hand writes eps_u too). dt should be the previous step's (a uniform flow is kept
+        exactly only then; predict warns otherwise, module docstring).
         Returns (iterations, rel_residual) of the pressure solve."""
         self.predict(dt, t)
         return self.project(dt, t)
@@ -853,8 +927,10 @@ class FlowSolver:
     def set_uniform(self, velocity=(0.0, 0.0, 0.0), pressure: float = 0.0, eps=None,
                     t: float = 0.0):
         """Every face velocity = velocity (m/s), then the boundary values (walls 0, inflow
-        U(t)/eps_f); p = pressure (Pa); eps, eps_old and eps_u = eps when given."""
+        U(t)/eps_f); p = pressure (Pa); eps, eps_old and eps_u = eps when given. Starts a new
+        history: the next step's dt is not compared with an earlier one."""
         g = self.grid
+        self._dt_prev = None
         if eps is not None:
             g.eps.fill(float(eps))
             g.eps_old.fill(float(eps))
