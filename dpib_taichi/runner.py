@@ -302,7 +302,7 @@ def prepare_bed(scene: str, out: str | None = None, *, overrides=(), arch: str =
     import numpy as np
 
     from .analysis.bed import bed_report
-    from .output.runfile import isolated
+    from .output.runfile import write_replacing
     from .scene.toml_text import loads
     run = run_scene(scene, out, overrides=overrides, arch=arch, threads=threads, resume=resume,
                     force=force, quiet=quiet)
@@ -331,15 +331,8 @@ def prepare_bed(scene: str, out: str | None = None, *, overrides=(), arch: str =
             for k in ("beads", "bed_height", "flatness", "solid_fraction"):
                 f.attrs[k] = rep[k]
 
-    try:
-        isolated(write)  # as the run file's flushes: a failed HDF5 write cannot crash this process
-        os.replace(tmp, bed)
-    except OSError as exc:
-        try:
-            os.remove(tmp)
-        except OSError:
-            pass
-        raise OutputError(f"{exc} writing the bed {bed}; its run file {run} is complete") from None
+    # as the run file's flushes: a failed HDF5 write cannot crash this process
+    write_replacing(bed, write, f" (the bed); its run file {run} is complete", tmp=tmp)
     v = np.linalg.norm(arrays["velocity"], axis=1)
     print(f"bed              {bed}: {rep['beads']} beads, surface at {rep['bed_height']:.5g} m, flat within "
           f"{rep['flatness']:.3g} m ({rep['flatness_in_diameters']:.2f} d), interior solid fraction "

@@ -120,6 +120,26 @@ def _fsync_dir(path: str):
         pass
 
 
+def write_replacing(path: str, work, after: str, tmp: str | None = None):
+    """The file at ``path`` rewritten as one step: ``work()`` writes ``tmp`` (default path +
+    ".tmp") in an isolated child, then tmp is fsynced and renamed over path (atomic on POSIX).
+    On any failure tmp is removed, path is left as it was, and OutputError says
+    "<reason> writing <path><after>"."""
+    tmp = tmp or path + ".tmp"
+    try:
+        isolated(work)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(path)
+    except OSError as exc:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise OutputError(f"{_reason(exc)} writing {path}{after}") from None
+
+
 class RunWriter:
     """Buffers output between flushes and writes it with the copy-and-rename protocol."""
 
@@ -190,16 +210,9 @@ class RunWriter:
             raise OutputError(f"file too large writing {self.path}{when}: the flush needs a file of about "
                               f"{need / 2**20:.4g} MiB, beyond this process's file size limit (ulimit -f) of "
                               f"{limit / 2**20:.4g} MiB; the run file keeps its last complete flush")
-        try:
-            isolated(lambda: self._write(tmp, checkpoint, attrs))
-            self._commit(tmp)
-        except OSError as exc:
-            try:
-                os.remove(tmp)
-            except OSError:
-                pass
-            raise OutputError(f"{_reason(exc)} writing {self.path}{when}; the run file keeps its last "
-                              "complete flush (--resume continues from its checkpoint)") from None
+        write_replacing(self.path, lambda: self._write(tmp, checkpoint, attrs),
+                        f"{when}; the run file keeps its last complete flush (--resume continues from "
+                        "its checkpoint)", tmp=tmp)
         self.pending_create = None
         if checkpoint is not None:
             self.checkpoint_bytes = ck
@@ -247,12 +260,6 @@ class RunWriter:
             for k, v in (attrs or {}).items():
                 f.attrs[k] = v
 
-    def _commit(self, tmp: str):
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
-        _fsync_dir(self.path)
-
 
 def read_checkpoint(path: str) -> tuple[dict, dict]:
     """(checkpoint arrays, root attributes) of a run file."""
@@ -273,18 +280,8 @@ def truncate_after(path: str, time: float, step: int | None = None, series_steps
     resumed run has exactly the rows of an uninterrupted one.
     """
     tmp = path + ".tmp"
-    try:
-        isolated(lambda: _truncate(path, tmp, time, step, series_steps, snapshot_steps))
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        try:
-            os.remove(tmp)
-        except OSError:
-            pass
-        raise OutputError(f"{_reason(exc)} writing {path} (cutting it back to its checkpoint for "
-                          "--resume); the run file is as it was") from None
+    write_replacing(path, lambda: _truncate(path, tmp, time, step, series_steps, snapshot_steps),
+                    " (cutting it back to its checkpoint for --resume); the run file is as it was", tmp=tmp)
 
 
 def _truncate(path, tmp, time, step, series_steps, snapshot_steps):
