@@ -2,15 +2,21 @@
 
 References:
 - Momentum budget (Newton's second law for the whole system): a box periodic in x and y with
-  free-slip walls at z- and z+ only (the walls push along z alone; the beads stay clear of
-  them), gravity g = (0.7, -0.4, 0) m/s^2, 64 loose beads moving at random (0.2 m/s) through gas
-  that starts at u = (0.3, -0.2, 0) m/s, 40 flow steps. Along x and y nothing but gravity acts
-  on the whole, so the change of the total momentum (beads, with the half kick velocity Verlet
-  owes them, plus the gas's sum_f rho eps_u,f q_f V_c, FlowSolver.momentum) equals the impulse of
-  gravity, sum of M_beads g dt over the DEM steps plus rho g sum_c eps_c V_c dt_f over the flow
-  steps. Tolerance: 1e-12 of the summed magnitudes sum_a m_a |v_a| + sum_f rho eps_f |q_f| V_c
-  + |impulse| (round-off of some 10^3 terms over 40 steps; the advective-form scheme this
-  replaced misses it by 4e-5 here).
+  walls at z- and z+ only (free-slip, and no-slip; the beads stay clear of them, so no contact
+  force acts between beads and walls), gravity g = (0.7, -0.4, -9.81) m/s^2, 64 loose beads
+  moving at random (0.2 m/s) through gas that starts at u = (0.3, -0.2, 0) m/s, 40 flow steps.
+  The change of the total momentum (beads, with the half kick velocity Verlet owes them, plus
+  the gas's sum_f rho eps_u,f q_f V_c, FlowSolver.momentum) equals the impulse of gravity, sum of
+  M_beads g dt over the DEM steps plus rho g sum_c eps_c V_c dt_f over the flow steps, plus the
+  walls' impulse sum of FlowSolver.wall_force() dt_f over the flow steps: along z the pressure
+  on the walls (the gas's hydrostatic head, the beads' share in the half cells beside the
+  walls), the weight of the gas in those half cells and the momentum flux through the outer
+  control-volume faces; along x and y the walls' shear (zero when free-slip, so along a
+  periodic axis of the free-slip box nothing but gravity acts). Tolerance: 1e-12 of the summed
+  magnitudes sum_a m_a |v_a| + sum_f rho eps_f |q_f| V_c + |gravity's impulse| + sum dt_f
+  |F_wall| (round-off of some 10^3 terms over 40 steps; the advective-form scheme this replaced
+  misses x and y by 4e-5 here, and the budget without the walls' impulse misses z by 1e-2,
+  and x and y by 1e-3 with no-slip walls).
 - Free-stream preservation: a uniform flow through a fixed voidage field that varies only
   transversally to it (eps(y, z) for a flow along x, eps(z) for a flow along x and y), no drag,
   no gravity: the flow stays uniform to round-off (1e-13 of U) over 20 steps, because the
@@ -38,13 +44,13 @@ from dpib_taichi.scene import toml_text
 from tests.support import scene_from, started_model
 
 RHO = 1.2
-GRAVITY = [0.7, -0.4, 0.0]
+GRAVITY = [0.7, -0.4, -9.81]
 GAS0 = (0.3, -0.2)
 BOX = [0.0064, 0.0064, 0.0128]
 
 
-def periodic_box(end=1.0, output=None):
-    """The budget's scene as a dict: 64 beads in a loose cube, periodic x and y, free-slip z walls."""
+def periodic_box(end=1.0, output=None, side_walls="free-slip"):
+    """The budget's scene as a dict: 64 beads in a loose cube, periodic x and y, z walls."""
     rng = np.random.default_rng(1)
     g = (np.arange(4) - 1.5) * 0.7e-3
     pos = np.array([[0.0032 + x, 0.0032 + y, 0.0064 + z] for x in g for y in g for z in g])
@@ -54,7 +60,7 @@ def periodic_box(end=1.0, output=None):
                 particles=dict(diameter=5e-4, density=2500.0, positions=pos.tolist(), velocities=vel.tolist()),
                 contact=dict(k_n=100.0, e_n=0.9, e_t=0.33, friction=0.1), time=dict(end=end),
                 fluid=dict(density=RHO, viscosity=1.8e-5, cells=[4, 4, 8], tolerance=1e-10,
-                           side_walls="free-slip"))
+                           side_walls=side_walls))
     if output:
         data["output"] = output
     return data
@@ -75,16 +81,21 @@ def _beads(m):
 
 
 def _gas_magnitude(m):
+    """sum_f rho eps_u,f |q_f| V_c per axis over the faces with a momentum equation (x and y
+    periodic: every face once; z: the interior faces)."""
     g = m.gas.grid
     e = g.eps_u.to_numpy()
     ex = 0.5 * (e + np.roll(e, 1, axis=0))
     ey = 0.5 * (e + np.roll(e, 1, axis=1))
+    ez = 0.5 * (e[:, :, 1:] + e[:, :, :-1])
     return RHO * g.cell_volume * np.array([(ex * np.abs(g.u.to_numpy()[:-1])).sum(),
-                                           (ey * np.abs(g.v.to_numpy()[:, :-1])).sum(), 0.0])
+                                           (ey * np.abs(g.v.to_numpy()[:, :-1])).sum(),
+                                           (ez * np.abs(g.w.to_numpy()[:, :, 1:-1])).sum()])
 
 
-def test_total_momentum_balances_gravity_to_round_off():
-    m = started_model(_scene(periodic_box()))
+@pytest.mark.parametrize("side_walls", ["free-slip", "no-slip"])
+def test_total_momentum_balances_gravity_to_round_off(side_walls):
+    m = started_model(_scene(periodic_box(side_walls=side_walls)))
     grid, flow = m.gas.grid, m.gas.flow
     grid.u.fill(GAS0[0])
     grid.v.fill(GAS0[1])
@@ -94,23 +105,36 @@ def test_total_momentum_balances_gravity_to_round_off():
     pb, _ = _beads(m)
     p0 = pb + flow.momentum()
     impulse = np.zeros(3)
+    wall, wall_abs = np.zeros(3), np.zeros(3)
     flow_steps = 40
     for _ in range(flow_steps):
         for sub in range(m.n_sub):
             m.step()
             if sub == 0:  # the flow step just taken: its gravity on the gas, eps of this step
-                impulse += m.n_sub * m.dt * RHO * grid.cell_volume * grid.eps.to_numpy().sum() * g
+                dt_f = m.n_sub * m.dt
+                impulse += dt_f * RHO * grid.cell_volume * grid.eps.to_numpy().sum() * g
+                f_wall = flow.wall_force()
+                wall += dt_f * f_wall
+                wall_abs += dt_f * np.abs(f_wall)
             impulse += m.dt * mass * g
     pb, sb = _beads(m)
     pg = flow.momentum()
     x = m.dem.x.to_numpy()[:n, 2]
     assert x.min() > 0.0015 and x.max() < BOX[2] - 0.0015, "the beads touched a wall"
-    scale = sb + _gas_magnitude(m) + np.abs(impulse)
-    err = (pb + pg - p0 - impulse)[:2] / scale[:2]
-    print(f"\n{flow_steps} flow steps of {m.n_sub} DEM steps: change - impulse, relative to the "
-          f"summed magnitudes: x {err[0]:.2e}, y {err[1]:.2e}; gas momentum {pg[:2]} N s, "
-          f"impulse {impulse[:2]} N s")
-    assert np.all(np.abs(impulse[:2]) > 1e-3 * scale[:2])  # gravity's impulse is not negligible
+    assert m.gas.exchange.clamped() == 0
+    scale = sb + _gas_magnitude(m) + np.abs(impulse) + wall_abs
+    err = (pb + pg - p0 - impulse - wall) / scale
+    without = (pb + pg - p0 - impulse) / scale
+    print(f"\n{side_walls} z walls, {flow_steps} flow steps of {m.n_sub} DEM steps: change - gravity's "
+          f"impulse - the walls' impulse, relative to the summed magnitudes: {err} (without the walls' "
+          f"impulse {without}); gas momentum {pg} N s, gravity's impulse {impulse} N s, the walls' "
+          f"{wall} N s")
+    assert np.all(np.abs(impulse) > 1e-3 * scale)  # gravity's impulse is not negligible
+    assert abs(without[2]) > 1e-3  # the walls' impulse along z is not negligible either
+    if side_walls == "no-slip":
+        assert np.all(np.abs(without[:2]) > 1e-4)  # nor their shear
+    else:
+        assert np.all(wall[:2] == 0.0)  # free-slip: no shear, exactly
     assert np.all(np.abs(err) < 1e-12), err
 
 

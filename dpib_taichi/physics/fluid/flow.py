@@ -973,6 +973,90 @@ class FlowSolver:
         _momentum(g.u, g.v, g.w, g.eps_u, ti.Vector(self.bc_codes, ti.i32), self._mom)
         return self.rho * g.cell_volume * self._mom.to_numpy()
 
+    def wall_force(self) -> np.ndarray:
+        """The force per axis (N) the walls (the box faces in ``walls``, no-slip or free-slip)
+        exerted on gas and beads over the last flow step, as the scheme defines it: with it, the
+        total momentum changes in that step by ``(M_beads + rho sum_c eps_c V_c) g dt + F_wall dt``
+        (plus the beads' contact forces with the walls, which the DEM owns).
+
+        Summing the predictor and the correction over the c-faces with a momentum equation, the
+        time derivative gives the change of :meth:`momentum`; the flux divergence telescopes
+        (each CV face's flux is read by both CVs beside it) and leaves the outer CV faces; the
+        pressure term is split as -eps_f (G p)_f = -(G p)_f + (1 - eps_f) (G p)_f, the second the
+        reaction of the beads' pressure force (coupling/exchange.py), the first telescoping along
+        c; gravity eps_f rho g sums to rho g (sum_c eps_c - the half cells beside the fixed
+        faces) V_c; the drag cancels against the beads'. Per wall, summed over the wall's
+        columns of cells (A_c = V_c/h_c the face area, cell 0 the one beside the wall, p^{n+1},
+        eps = eps^{n+1} and the fluxes Phi of u^n, eps, eps_old of that step), for c normal to it,
+        a wall at c- and one at c+ (N = n_c - 1 the cell beside it; (G p)_f = (p_f - p_{f-1})/h_c)::
+
+            F_c += A_c [ Phi_cc(cell 0) + p_0 - (h_c/2) (eps_0 rho g_c + (1 - eps_0) (G p)_1)]
+            F_c += A_c [-Phi_cc(cell N) - p_N - (h_c/2) (eps_N rho g_c + (1 - eps_N) (G p)_N)]
+
+        Phi_cc at the centre of cell 0 (the lower CV face of the first interior face: advective
+        rho M qbar with M = F_1/2, qbar = q_1/2, and the viscous and added-diffusion flux, q = 0 on
+        the wall face); p_0 the end of the telescoped -G p; eps_0 rho g_c h_c/2 the weight of the
+        gas in the half cell beside the wall, which holds no unknown (the wall carries it);
+        (1 - eps_0) (G p)_1 h_c/2 the beads' pressure force in that half cell, which the exchange
+        takes with the first interior face's gradient and no gas equation pays ((G p)_1 = 0 with
+        one cell along c). For each tangential component c' (a wall across d = c, c' != c)::
+
+            F_c' += A_c Phi_c'c(wall edge)
+
+        the flux through the CV faces on the wall: no advective part (F_c = 0 on the wall), the
+        wall shear (no-slip ghost -q) or 0 (free-slip ghost q). Open faces, the inflow plate and
+        periodic seams are not walls and are not counted (a periodic axis leaves nothing; an open
+        face or the plate passes momentum in or out). Exact (to round-off) while no cell is
+        clamped at eps_min (the beads' pressure complement holds only then).
+
+        A diagnostic, not part of a step: it reads the predictor's fluxes (scratch that stays
+        until the next predict), grid.p and grid.eps, so call it after a flow step and before
+        the next one (between the two, as the series writer does). Reads fields to the host."""
+        g = self.grid
+        n, h, vol = g.shape, g.h, g.cell_volume
+        codes = self.bc_codes
+        wall = (WALL, SLIP)
+        p = eps = None
+        force = np.zeros(3)
+        for c in range(3):
+            lo_c, hi_c = codes[2 * c] in wall, codes[2 * c + 1] in wall
+            # the c-faces with a momentum equation, as face indices along c
+            first = 0 if codes[2 * c] in (PERIODIC, OPEN) else 1
+            last = n[c] - 1 if codes[2 * c + 1] in (PERIODIC, WALL, SLIP, INFLOW) else n[c]
+            if first > last:
+                continue
+            for d in range(3):
+                lo_d, hi_d = codes[2 * d] in wall, codes[2 * d + 1] in wall
+                if not (lo_d or hi_d):
+                    continue
+                phi = self._phi[3 * c + d].to_numpy()  # numpy index = CV-face index + 1 along d
+                sel = [slice(None)] * 3
+                if d != c:
+                    sel[c] = slice(first, last + 1)
+                for side, on, k in ((0, lo_d, first if d == c else 0),
+                                    (1, hi_d, (last + 1) if d == c else n[d])):
+                    if on:
+                        s = list(sel)
+                        s[d] = k
+                        val = phi[tuple(s)].sum() * vol / h[d]
+                        force[c] += -val if side else val
+            if lo_c or hi_c:
+                if p is None:
+                    p, eps = g.p.to_numpy(), g.eps.to_numpy()
+                area = vol / h[c]
+                for side, on in ((0, lo_c), (1, hi_c)):
+                    if not on:
+                        continue
+                    b = np.take(p, n[c] - 1 if side else 0, axis=c)
+                    e = np.take(eps, n[c] - 1 if side else 0, axis=c)
+                    gp = 0.0
+                    if n[c] > 1:
+                        i = np.take(p, n[c] - 2 if side else 1, axis=c)
+                        gp = (b - i) / h[c] if side else (i - b) / h[c]
+                    half = 0.5 * h[c] * (e * self.rho * self.gravity[c] + (1.0 - e) * gp)
+                    force[c] += area * ((-b - half).sum() if side else (b - half).sum())
+        return force
+
     def pressure_drop(self) -> float:
         """p on the z- face minus p on the z+ face, Pa (what a manometer across the column reads,
         the gas's own weight included). An open face holds p = 0 by its boundary condition; on
