@@ -79,7 +79,7 @@ class Simulation:
                        voidage_clamped=int(exch.clamped()),
                        pressure_drop=flow.pressure_drop(),
                        mean_voidage=float(grid.eps.to_numpy().mean()),
-                       gas_momentum=flow.momentum())
+                       gas_momentum=flow.momentum(), gas_wall_force=flow.wall_force())
         return row
 
     def intruder_row(self) -> dict:

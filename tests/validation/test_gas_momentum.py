@@ -27,9 +27,11 @@ References:
   of U. This tells the time-level pairing apart: the derivative must join eps_u and eps_old (the
   two voidages that continuity joins); swapping them, or pairing eps with eps_old, misses U by
   about U |eps_old - eps_u|/eps, here 0.14 to 0.25 of U.
-- The run file: /series/gas_momentum of a run of the same periodic box holds the gas's momentum
-  per axis (N s) at every series row, the last row equal (1e-12) to FlowSolver.momentum() of
-  the model advanced to the same step in this process.
+- The run file: /series/gas_momentum and /series/gas_wall_force of a run of the same box (free-slip)
+  hold the gas's momentum (N s) and the walls' force of the last flow step (N) per axis at every
+  series row, the last row equal (1e-12) to FlowSolver.momentum() and .wall_force() of the model
+  advanced to the same step in this process; the walls' force is 0 at the row before the first
+  flow step.
 """
 import warnings
 
@@ -211,14 +213,19 @@ def test_gas_momentum_series_in_the_run_file(tmp_path):
     with h5py.File(out / "run.h5", "r") as f:
         steps = np.asarray(f["series/step"])
         pg = np.asarray(f["series/gas_momentum"])
-    assert pg.shape == (len(steps), 3) and pg.dtype == np.float64
+        fw = np.asarray(f["series/gas_wall_force"])
+    assert pg.shape == fw.shape == (len(steps), 3) and pg.dtype == fw.dtype == np.float64
     m = started_model(_scene(data))
     for _ in range(int(steps[-1])):
         m.step()
     ref = m.gas.flow.momentum()
-    print(f"\n/series/gas_momentum at step {steps[-1]}: {pg[-1]} N s; in process {ref}")
-    assert np.abs(pg[-1]).max() > 0.0
+    ref_w = m.gas.flow.wall_force()
+    print(f"\n/series/gas_momentum at step {steps[-1]}: {pg[-1]} N s; in process {ref}\n"
+          f"/series/gas_wall_force: {fw[-1]} N; in process {ref_w}")
+    assert np.abs(pg[-1]).max() > 0.0 and abs(fw[-1, 2]) > 0.0
+    assert steps[0] == 0 and np.all(fw[0] == 0.0)  # no flow step yet
     assert np.allclose(pg[-1], ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    assert np.allclose(fw[-1], ref_w, rtol=1e-12, atol=1e-12 * np.abs(ref_w).max())
 
 
 def test_a_changed_flow_step_with_moving_voidage_warns(free_grid):

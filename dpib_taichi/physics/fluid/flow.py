@@ -1011,7 +1011,10 @@ class FlowSolver:
 
         A diagnostic, not part of a step: it reads the predictor's fluxes (scratch that stays
         until the next predict), grid.p and grid.eps, so call it after a flow step and before
-        the next one (between the two, as the series writer does). Reads fields to the host."""
+        the next one (between the two, as the series writer does); zero before the first flow
+        step since :meth:`set_uniform` (no impulse yet). Reads fields to the host."""
+        if self._dt_prev is None:
+            return np.zeros(3)
         g = self.grid
         n, h, vol = g.shape, g.h, g.cell_volume
         codes = self.bc_codes
