@@ -108,7 +108,8 @@ At the box faces:
 * a wall or inflow face normal to c (a fixed c-face): the first interior face's lower CV face is at
   the centre of the boundary cell, M = (F_b + F_1)/2 (F_b = 0 at a wall, U at the inflow plate):
   what crosses it enters the half cell beside the wall, which holds no unknown; it is the wall's
-  impulse on the gas (its pressure on the wall), not a loss of the scheme.
+  impulse on the gas (its pressure on the wall), not a loss of the scheme
+  (:meth:`FlowSolver.wall_force` sums the walls' share, with the pressure and the half cells).
 * an open face normal to c (predicted): its CV reaches half a cell outside into a ghost cell with
   the inside cell's eps, q_ghost = q_b (zero gradient) and no diffusive flux; the ghost mass flux
   is extrapolated linearly, M = (3 F_b - F_in)/2, and across d != c the cells along c are clamped
