@@ -75,11 +75,12 @@ class Simulation:
             gas = self.model.gas
             grid, flow, exch = gas.grid, gas.flow, gas.exchange
             it, res = self.model.last_solve
+            gas_momentum, wall_force = flow.budget()
             row.update(pressure_iterations=int(it), pressure_residual=float(res),
                        voidage_clamped=int(exch.clamped()),
                        pressure_drop=flow.pressure_drop(),
                        mean_voidage=float(grid.eps.to_numpy().mean()),
-                       gas_momentum=flow.momentum(), gas_wall_force=flow.wall_force())
+                       gas_momentum=gas_momentum, gas_wall_force=wall_force)
         return row
 
     def intruder_row(self) -> dict:

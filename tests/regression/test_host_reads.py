@@ -10,7 +10,8 @@ block. The bounds are the design's:
 - a flow step on a small grid: 1 more (the one-launch pressure solve's result);
 - a guard: 4 (the flags, the diagnostic sums, the intruder's packed state, the clamped cells);
 - a series row with the intruder's row: 6 (the sums with max overlap and escapes, the intruder,
-  and the gas's clamped cells, pressure drop, mean voidage and momentum).
+  and the gas's clamped cells, pressure drop, mean voidage, and its momentum with the walls' force
+  in one read).
 """
 import importlib
 

@@ -775,6 +775,87 @@ def _momentum(u: ti.template(), v: ti.template(), w: ti.template(), eps_u: ti.te
     _momentum_component(2, w, eps_u, bc, out)
 
 
+@ti.func
+def _is_wall(code):
+    return code == WALL or code == SLIP
+
+
+@ti.func
+def _momentum_faces(bc, c: ti.template(), n):
+    """(first, last): the indices along c of the c-faces with a momentum equation."""
+    first, last = 1, n
+    if bc[2 * c] == PERIODIC or bc[2 * c] == OPEN:
+        first = 0
+    if bc[2 * c + 1] != OPEN:
+        last = n - 1
+    return first, last
+
+
+@ti.kernel
+def _wall_force(phi0: ti.template(), phi1: ti.template(), phi2: ti.template(), phi3: ti.template(),
+                phi4: ti.template(), phi5: ti.template(), phi6: ti.template(), phi7: ti.template(),
+                phi8: ti.template(), p: ti.template(), eps: ti.template(), bc: _BC, hx: float,
+                hy: float, hz: float, rho: float, gx: float, gy: float, gz: float, active: ti.i32,
+                out: ti.template()):
+    """out[3 + c] = the walls' force on gas and beads along c over the last flow step, N
+    (FlowSolver.wall_force has the sums); 0 unless active (no flow step yet). Reads _phi0.._phi8
+    (the predictor's fluxes), p, eps; writes out[3:6]. Each sum is a parallel loop over one
+    wall's plane (an empty range where the face is not a wall)."""
+    phis = ti.static((phi0, phi1, phi2, phi3, phi4, phi5, phi6, phi7, phi8))
+    h = ti.Vector([hx, hy, hz])
+    g = ti.Vector([gx, gy, gz])
+    n = ti.Vector([eps.shape[0], eps.shape[1], eps.shape[2]])
+    area = ti.Vector([hy * hz, hx * hz, hx * hy])
+    for c in ti.static(range(3)):
+        out[3 + c] = 0.0
+    for c in ti.static(range(3)):
+        first, last = _momentum_faces(bc, c, n[c])
+        for d in ti.static(range(3)):
+            for side in ti.static(range(2)):
+                # the CV faces of the c-momentum on the wall across d: along d one index (the
+                # first CV face below face `first`, or the one above `last`, for d == c; the
+                # wall's edge for d != c), along c the faces with an equation
+                lo = ti.Vector([0, 0, 0])
+                hi = n
+                hi[c] += 1
+                if ti.static(d != c):
+                    lo[c] = first
+                    hi[c] = last + 1
+                k = 0
+                if ti.static(d == c):
+                    k = first - 1 if side == 0 else last
+                else:
+                    k = -1 if side == 0 else n[d] - 1
+                lo[d] = k
+                hi[d] = k + 1
+                if not active or not _is_wall(bc[2 * d + side]) or first > last:
+                    hi[d] = lo[d]
+                sign = 1.0 if side == 0 else -1.0
+                for I in ti.grouped(ti.ndrange((lo[0], hi[0]), (lo[1], hi[1]), (lo[2], hi[2]))):
+                    out[3 + c] += sign * area[d] * phis[3 * c + d][I]
+        for side in ti.static(range(2)):
+            # the pressure at the wall: p of the cell beside it, the gas's weight and the beads'
+            # pressure force in the half cell between them
+            lo = ti.Vector([0, 0, 0])
+            hi = n
+            b = 0 if side == 0 else n[c] - 1
+            lo[c] = b
+            hi[c] = b + 1
+            if not active or not _is_wall(bc[2 * c + side]):
+                hi[c] = lo[c]
+            for I in ti.grouped(ti.ndrange((lo[0], hi[0]), (lo[1], hi[1]), (lo[2], hi[2]))):
+                gp = 0.0
+                if n[c] > 1:
+                    J = I
+                    J[c] = 1 if side == 0 else n[c] - 2
+                    gp = (p[J] - p[I]) / h[c] if side == 0 else (p[I] - p[J]) / h[c]
+                half = 0.5 * h[c] * (eps[I] * rho * g[c] + (1.0 - eps[I]) * gp)
+                if side == 0:
+                    out[3 + c] += area[c] * (p[I] - half)
+                else:
+                    out[3 + c] += area[c] * (-p[I] - half)
+
+
 @ti.kernel
 def _max_div(eps: ti.template(), eps_old: ti.template(), u: ti.template(), v: ti.template(),
              w: ti.template(), bc: _BC, hx: float, hy: float, hz: float, dt: float,
@@ -972,7 +1053,7 @@ class FlowSolver:
         inflow plate), the sum the predictor's time derivative conserves (module docstring)."""
         g = self.grid
         _momentum(g.u, g.v, g.w, g.eps_u, ti.Vector(self.bc_codes, ti.i32), self._mom)
-        return self.rho * g.cell_volume * self._mom.to_numpy()
+        return self.rho * g.cell_volume * self._mom.to_numpy()[:3]
 
     def wall_force(self) -> np.ndarray:
         """The force per axis (N) the walls (the box faces in ``walls``, no-slip or free-slip)
@@ -1013,53 +1094,19 @@ class FlowSolver:
         A diagnostic, not part of a step: it reads the predictor's fluxes (scratch that stays
         until the next predict), grid.p and grid.eps, so call it after a flow step and before
         the next one (between the two, as the series writer does); zero before the first flow
-        step since :meth:`set_uniform` (no impulse yet). Reads fields to the host."""
-        if self._dt_prev is None:
-            return np.zeros(3)
+        step since :meth:`set_uniform` (no impulse yet). One read of the device (:meth:`budget`)."""
+        return self.budget()[1]
+
+    def budget(self) -> tuple:
+        """(:meth:`momentum`, :meth:`wall_force`) in one read of the device: what a series row
+        needs to check a run's momentum balance."""
         g = self.grid
-        n, h, vol = g.shape, g.h, g.cell_volume
-        codes = self.bc_codes
-        wall = (WALL, SLIP)
-        p = eps = None
-        force = np.zeros(3)
-        for c in range(3):
-            lo_c, hi_c = codes[2 * c] in wall, codes[2 * c + 1] in wall
-            # the c-faces with a momentum equation, as face indices along c
-            first = 0 if codes[2 * c] in (PERIODIC, OPEN) else 1
-            last = n[c] - 1 if codes[2 * c + 1] in (PERIODIC, WALL, SLIP, INFLOW) else n[c]
-            if first > last:
-                continue
-            for d in range(3):
-                lo_d, hi_d = codes[2 * d] in wall, codes[2 * d + 1] in wall
-                if not (lo_d or hi_d):
-                    continue
-                phi = self._phi[3 * c + d].to_numpy()  # numpy index = CV-face index + 1 along d
-                sel = [slice(None)] * 3
-                if d != c:
-                    sel[c] = slice(first, last + 1)
-                for side, on, k in ((0, lo_d, first if d == c else 0),
-                                    (1, hi_d, (last + 1) if d == c else n[d])):
-                    if on:
-                        s = list(sel)
-                        s[d] = k
-                        val = phi[tuple(s)].sum() * vol / h[d]
-                        force[c] += -val if side else val
-            if lo_c or hi_c:
-                if p is None:
-                    p, eps = g.p.to_numpy(), g.eps.to_numpy()
-                area = vol / h[c]
-                for side, on in ((0, lo_c), (1, hi_c)):
-                    if not on:
-                        continue
-                    b = np.take(p, n[c] - 1 if side else 0, axis=c)
-                    e = np.take(eps, n[c] - 1 if side else 0, axis=c)
-                    gp = 0.0
-                    if n[c] > 1:
-                        i = np.take(p, n[c] - 2 if side else 1, axis=c)
-                        gp = (b - i) / h[c] if side else (i - b) / h[c]
-                    half = 0.5 * h[c] * (e * self.rho * self.gravity[c] + (1.0 - e) * gp)
-                    force[c] += area * ((-b - half).sum() if side else (b - half).sum())
-        return force
+        bc = ti.Vector(self.bc_codes, ti.i32)
+        _momentum(g.u, g.v, g.w, g.eps_u, bc, self._mom)
+        _wall_force(*self._phi, g.p, g.eps, bc, *g.h, self.rho, *self.gravity, int(self._dt_prev is not None),
+                    self._mom)
+        out = self._mom.to_numpy()
+        return self.rho * g.cell_volume * out[:3], out[3:]
 
     def pressure_drop(self) -> float:
         """p on the z- face minus p on the z+ face, Pa (what a manometer across the column reads,

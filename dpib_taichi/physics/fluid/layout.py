@@ -84,13 +84,14 @@ def pressure_fields(shape, method: str, per, serial_below: int, cpu: bool = True
 
 
 def flow_fields(cells) -> list:
-    """flow.py, the FlowSolver's own fields: _out (a 0-d result), _mom (the gas momentum, 3),
+    """flow.py, the FlowSolver's own fields: _out (a 0-d result), _mom (the momentum budget: the
+    gas momentum in 0-2, the walls' force in 3-5),
     and the predictor's scratch: _nu0.._nu2, the added diffusivity per face and direction (a
     3-vector per face of each component), and _phi0.._phi8, the momentum flux of component c
     across direction d at [3 c + d], with one more entry along d (index -1: the first lower
     face)."""
     fs = face_shapes(tuple(int(c) for c in cells))
-    r = [Field("_out", "real", ()), Field("_mom", "real", (3,))]
+    r = [Field("_out", "real", ()), Field("_mom", "real", (6,))]
     r += [Field(f"_nu{c}", "real", fs[c], 3) for c in range(3)]
     for c in range(3):
         for d in range(3):
