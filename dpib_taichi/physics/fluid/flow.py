@@ -108,7 +108,8 @@ At the box faces:
 * a wall or inflow face normal to c (a fixed c-face): the first interior face's lower CV face is at
   the centre of the boundary cell, M = (F_b + F_1)/2 (F_b = 0 at a wall, U at the inflow plate):
   what crosses it enters the half cell beside the wall, which holds no unknown; it is the wall's
-  impulse on the gas (its pressure on the wall), not a loss of the scheme.
+  impulse on the gas (its pressure on the wall), not a loss of the scheme
+  (:meth:`FlowSolver.wall_force` sums the walls' share, with the pressure and the half cells).
 * an open face normal to c (predicted): its CV reaches half a cell outside into a ghost cell with
   the inside cell's eps, q_ghost = q_b (zero gradient) and no diffusive flux; the ghost mass flux
   is extrapolated linearly, M = (3 F_b - F_in)/2, and across d != c the cells along c are clamped
@@ -774,6 +775,87 @@ def _momentum(u: ti.template(), v: ti.template(), w: ti.template(), eps_u: ti.te
     _momentum_component(2, w, eps_u, bc, out)
 
 
+@ti.func
+def _is_wall(code):
+    return code == WALL or code == SLIP
+
+
+@ti.func
+def _momentum_faces(bc, c: ti.template(), n):
+    """(first, last): the indices along c of the c-faces with a momentum equation."""
+    first, last = 1, n
+    if bc[2 * c] == PERIODIC or bc[2 * c] == OPEN:
+        first = 0
+    if bc[2 * c + 1] != OPEN:
+        last = n - 1
+    return first, last
+
+
+@ti.kernel
+def _wall_force(phi0: ti.template(), phi1: ti.template(), phi2: ti.template(), phi3: ti.template(),
+                phi4: ti.template(), phi5: ti.template(), phi6: ti.template(), phi7: ti.template(),
+                phi8: ti.template(), p: ti.template(), eps: ti.template(), bc: _BC, hx: float,
+                hy: float, hz: float, rho: float, gx: float, gy: float, gz: float, active: ti.i32,
+                out: ti.template()):
+    """out[3 + c] = the walls' force on gas and beads along c over the last flow step, N
+    (FlowSolver.wall_force has the sums); 0 unless active (no flow step yet). Reads _phi0.._phi8
+    (the predictor's fluxes), p, eps; writes out[3:6]. Each sum is a parallel loop over one
+    wall's plane (an empty range where the face is not a wall)."""
+    phis = ti.static((phi0, phi1, phi2, phi3, phi4, phi5, phi6, phi7, phi8))
+    h = ti.Vector([hx, hy, hz])
+    g = ti.Vector([gx, gy, gz])
+    n = ti.Vector([eps.shape[0], eps.shape[1], eps.shape[2]])
+    area = ti.Vector([hy * hz, hx * hz, hx * hy])
+    for c in ti.static(range(3)):
+        out[3 + c] = 0.0
+    for c in ti.static(range(3)):
+        first, last = _momentum_faces(bc, c, n[c])
+        for d in ti.static(range(3)):
+            for side in ti.static(range(2)):
+                # the CV faces of the c-momentum on the wall across d: along d one index (the
+                # first CV face below face `first`, or the one above `last`, for d == c; the
+                # wall's edge for d != c), along c the faces with an equation
+                lo = ti.Vector([0, 0, 0])
+                hi = n
+                hi[c] += 1
+                if ti.static(d != c):
+                    lo[c] = first
+                    hi[c] = last + 1
+                k = 0
+                if ti.static(d == c):
+                    k = first - 1 if side == 0 else last
+                else:
+                    k = -1 if side == 0 else n[d] - 1
+                lo[d] = k
+                hi[d] = k + 1
+                if not active or not _is_wall(bc[2 * d + side]) or first > last:
+                    hi[d] = lo[d]
+                sign = 1.0 if side == 0 else -1.0
+                for I in ti.grouped(ti.ndrange((lo[0], hi[0]), (lo[1], hi[1]), (lo[2], hi[2]))):
+                    out[3 + c] += sign * area[d] * phis[3 * c + d][I]
+        for side in ti.static(range(2)):
+            # the pressure at the wall: p of the cell beside it, the gas's weight and the beads'
+            # pressure force in the half cell between them
+            lo = ti.Vector([0, 0, 0])
+            hi = n
+            b = 0 if side == 0 else n[c] - 1
+            lo[c] = b
+            hi[c] = b + 1
+            if not active or not _is_wall(bc[2 * c + side]):
+                hi[c] = lo[c]
+            for I in ti.grouped(ti.ndrange((lo[0], hi[0]), (lo[1], hi[1]), (lo[2], hi[2]))):
+                gp = 0.0
+                if n[c] > 1:
+                    J = I
+                    J[c] = 1 if side == 0 else n[c] - 2
+                    gp = (p[J] - p[I]) / h[c] if side == 0 else (p[I] - p[J]) / h[c]
+                half = 0.5 * h[c] * (eps[I] * rho * g[c] + (1.0 - eps[I]) * gp)
+                if side == 0:
+                    out[3 + c] += area[c] * (p[I] - half)
+                else:
+                    out[3 + c] += area[c] * (-p[I] - half)
+
+
 @ti.kernel
 def _max_div(eps: ti.template(), eps_old: ti.template(), u: ti.template(), v: ti.template(),
              w: ti.template(), bc: _BC, hx: float, hy: float, hz: float, dt: float,
@@ -971,7 +1053,60 @@ class FlowSolver:
         inflow plate), the sum the predictor's time derivative conserves (module docstring)."""
         g = self.grid
         _momentum(g.u, g.v, g.w, g.eps_u, ti.Vector(self.bc_codes, ti.i32), self._mom)
-        return self.rho * g.cell_volume * self._mom.to_numpy()
+        return self.rho * g.cell_volume * self._mom.to_numpy()[:3]
+
+    def wall_force(self) -> np.ndarray:
+        """The force per axis (N) the walls (the box faces in ``walls``, no-slip or free-slip)
+        exerted on gas and beads over the last flow step, as the scheme defines it: with it, the
+        total momentum changes in that step by ``(M_beads + rho sum_c eps_c V_c) g dt + F_wall dt``
+        (plus the beads' contact forces with the walls, which the DEM owns).
+
+        Summing the predictor and the correction over the c-faces with a momentum equation, the
+        time derivative gives the change of :meth:`momentum`; the flux divergence telescopes
+        (each CV face's flux is read by both CVs beside it) and leaves the outer CV faces; the
+        pressure term is split as -eps_f (G p)_f = -(G p)_f + (1 - eps_f) (G p)_f, the second the
+        reaction of the beads' pressure force (coupling/exchange.py), the first telescoping along
+        c; gravity eps_f rho g sums to rho g (sum_c eps_c - the half cells beside the fixed
+        faces) V_c; the drag cancels against the beads'. Per wall, summed over the wall's
+        columns of cells (A_c = V_c/h_c the face area, cell 0 the one beside the wall, p^{n+1},
+        eps = eps^{n+1} and the fluxes Phi of u^n, eps, eps_old of that step), for c normal to it,
+        a wall at c- and one at c+ (N = n_c - 1 the cell beside it; (G p)_f = (p_f - p_{f-1})/h_c)::
+
+            F_c += A_c [ Phi_cc(cell 0) + p_0 - (h_c/2) (eps_0 rho g_c + (1 - eps_0) (G p)_1)]
+            F_c += A_c [-Phi_cc(cell N) - p_N - (h_c/2) (eps_N rho g_c + (1 - eps_N) (G p)_N)]
+
+        Phi_cc at the centre of cell 0 (the lower CV face of the first interior face: advective
+        rho M qbar with M = F_1/2, qbar = q_1/2, and the viscous and added-diffusion flux, q = 0 on
+        the wall face); p_0 the end of the telescoped -G p; eps_0 rho g_c h_c/2 the weight of the
+        gas in the half cell beside the wall, which holds no unknown (the wall carries it);
+        (1 - eps_0) (G p)_1 h_c/2 the beads' pressure force in that half cell, which the exchange
+        takes with the first interior face's gradient and no gas equation pays ((G p)_1 = 0 with
+        one cell along c). For each tangential component c' (a wall across d = c, c' != c)::
+
+            F_c' += A_c Phi_c'c(wall edge)
+
+        the flux through the CV faces on the wall: no advective part (F_c = 0 on the wall), the
+        wall shear (no-slip ghost -q) or 0 (free-slip ghost q). Open faces, the inflow plate and
+        periodic seams are not walls and are not counted (a periodic axis leaves nothing; an open
+        face or the plate passes momentum in or out). Exact (to round-off) while no cell is
+        clamped at eps_min (the beads' pressure complement holds only then).
+
+        A diagnostic, not part of a step: it reads the predictor's fluxes (scratch that stays
+        until the next predict), grid.p and grid.eps, so call it after a flow step and before
+        the next one (between the two, as the series writer does); zero before the first flow
+        step since :meth:`set_uniform` (no impulse yet). One read of the device (:meth:`budget`)."""
+        return self.budget()[1]
+
+    def budget(self) -> tuple:
+        """(:meth:`momentum`, :meth:`wall_force`) in one read of the device: what a series row
+        needs to check a run's momentum balance."""
+        g = self.grid
+        bc = ti.Vector(self.bc_codes, ti.i32)
+        _momentum(g.u, g.v, g.w, g.eps_u, bc, self._mom)
+        _wall_force(*self._phi, g.p, g.eps, bc, *g.h, self.rho, *self.gravity, int(self._dt_prev is not None),
+                    self._mom)
+        out = self._mom.to_numpy()
+        return self.rho * g.cell_volume * out[:3], out[3:]
 
     def pressure_drop(self) -> float:
         """p on the z- face minus p on the z+ face, Pa (what a manometer across the column reads,
