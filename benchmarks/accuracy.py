@@ -187,15 +187,18 @@ def poisson(ctx: Context):
           notes="dpib_taichi.validation.channel: body-force-driven channel from rest to 12 decay "
                 "times at 0.9 of the viscous limit; reference the parabola; the error is the "
                 "ghost-value no-slip wall, (h/L)^2 (tests/validation/test_flow.py). Wall seconds: "
-                "the march (steps ~ n^2 at the viscous limit). The pressure rhs is exactly zero "
-                "here, so the case tests the predictor, not the solver.", f32_quick=False)
+                "the march (steps ~ n^2 at the viscous limit). The pressure rhs is zero up to the "
+                "predictor's round-off here (one ulp of v along the channel once the flow is near "
+                "steady), so the case tests the predictor, not the solver; MGPCG to 1e-10 in f64, "
+                "to the loader's f32 floor in f32 (an f32 solve cannot reduce a round-off rhs "
+                "1e-10-fold).", f32_quick=False)
 def channel(ctx: Context):
     from dpib_taichi.validation import channel as case
     sizes = [4, 8, 16] if ctx.quick else [4, 8, 16, 32, 64]
     rows = []
     compile_s = 0.0
     for n in sizes:
-        r = case.run(n, "mgpcg", 1e-10)
+        r = case.run(n, "mgpcg", _f32_tolerance(1e-10, (n, 2, 2)) if ctx.precision == "f32" else 1e-10)
         compile_s += r["first_call_s"]
         rows.append(dict(setting=n, error=r["max_error"], wall_s=r["wall_s"], particle_steps_per_s=None,
                          steps=r["steps"], rms_error=r["rms_error"], expected=r["expected_max"],
