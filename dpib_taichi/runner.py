@@ -49,7 +49,8 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
     overrides: ``["key.path=value", ...]`` in TOML syntax, applied over the file; arch: one of
     :data:`dpib_taichi.backend.ARCHES`; threads: CPU threads (None: all cores); resume:
     continue ``out/run.h5`` from its checkpoint (only ``time.end`` may differ); force: replace
-    an existing run file (at the new run's first write, not before); unsafe: run past the DEM
+    an existing run (run.h5 with its snapshot and checkpoint files, at the new run's first write,
+    not before); unsafe: run past the DEM
     step limits with a warning. Returns the path of the run file.
     """
     scene_path = os.fspath(scene)
@@ -124,7 +125,7 @@ def _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, un
         sim.prior_wall = float(attrs.get("wall_seconds", 0.0))
         # the resumed scene's text (time.end may have changed), as late as can be
         writer.flush(None, dict(scene=sc.text, status="running"))
-    else:  # (an old run.h5 under force is replaced at the first flush, not before)
+    else:  # (an old run under force, run.h5, snapshots/ and checkpoint.h5, is removed at the first flush, not before)
         attrs = dict(scene=sc.text, version=__version__, taichi_version=".".join(map(str, ti.__version__)),
                      arch=arch_used, precision=sc.data["time"]["precision"],
                      threads=threads if threads else 0, steps=0, sim_time=0.0,

@@ -345,7 +345,7 @@ def plan_point(scene, run_path: str, force: bool) -> tuple:
         with h5py.File(run_path, "r") as f:
             status = _text(f.attrs.get("status", "running"))
             stored = _text(f.attrs.get("scene", ""))
-            has_ckpt = "checkpoint" in f
+            has_ckpt = f.get("checkpoint") is not None  # (a link to checkpoint.h5 that resolves)
     except OSError as exc:
         return "force", f"unreadable run file ({exc}): rerun from the start", None
     try:

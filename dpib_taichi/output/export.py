@@ -1,9 +1,11 @@
 """Run files for other tools: an XDMF sidecar (ParaView, VisIt) and a LAMMPS text dump (OVITO).
 
 XDMF (:func:`write_xdmf`): an XML file next to the run file that describes
-the snapshots without copying them; every DataItem points into the run file
-in place, ``run.h5:/snapshots/NNNNNN/particles/position`` (a path relative to
-the XDMF file's folder). One temporal collection ``particles`` over the
+the snapshots without copying them; every DataItem points at the file that
+holds the data, in place: ``snapshots/NNNNNN.h5:/particles/position`` for a
+snapshot file of a run folder (an XDMF reader does not follow HDF5 external
+links reliably, so not through run.h5's link), ``bed.h5:/snapshots/NNNNNN/...``
+for a snapshot inside the file itself (a path relative to the XDMF file's folder). One temporal collection ``particles`` over the
 snapshots: a Polyvertex topology (one vertex per bead), XYZ geometry from
 ``particles/position`` and node attributes ``velocity``, ``angular_velocity``
 (vectors) and ``radius`` (scalar). When snapshots hold ``fluid/`` groups, a
@@ -86,18 +88,23 @@ def write_xdmf(run_path, out=None) -> Path:
     """Write the XDMF sidecar of a run file (default ``<run>.xdmf`` beside it); returns its path."""
     run_path = Path(run_path)
     out = Path(out) if out is not None else run_path.with_suffix(".xdmf")
-    rel = os.path.relpath(run_path.resolve(), out.resolve().parent)
+    from .runfile import snapshot_sources
+
+    where = out.resolve().parent
     root = ET.Element("Xdmf", Version="3.0")
     dom = ET.SubElement(root, "Domain")
     with _open(run_path) as f:
         box = _box(f)
         snaps = f["snapshots"]
         names = sorted(snaps.keys())
+        sources = snapshot_sources(f)
         pcol = ET.SubElement(dom, "Grid", Name="particles", GridType="Collection", CollectionType="Temporal")
         fcol = None
         for name in names:
             g = snaps[name]
             t = float(g.attrs.get("time", 0.0))
+            src, inner = sources[name]
+            base = f"{os.path.relpath(src, where)}:{inner.rstrip('/')}"
             if "particles" in g:
                 p = g["particles"]
                 n = int(p["position"].shape[0])
@@ -106,11 +113,11 @@ def write_xdmf(run_path, out=None) -> Path:
                 ET.SubElement(grid, "Topology", TopologyType="Polyvertex", NumberOfElements=str(n),
                               NodesPerElement="1")
                 geo = ET.SubElement(grid, "Geometry", GeometryType="XYZ")
-                _data_item(geo, p["position"], f"{rel}:/snapshots/{name}/particles/position")
+                _data_item(geo, p["position"], f"{base}/particles/position")
                 for a, kind in PARTICLE_ATTRIBUTES:
                     if a in p:
                         at = ET.SubElement(grid, "Attribute", Name=a, AttributeType=kind, Center="Node")
-                        _data_item(at, p[a], f"{rel}:/snapshots/{name}/particles/{a}")
+                        _data_item(at, p[a], f"{base}/particles/{a}")
             if "fluid" in g and len(g["fluid"]):
                 fl = g["fluid"]
                 cells = None
@@ -141,7 +148,7 @@ def write_xdmf(run_path, out=None) -> Path:
                         continue
                     at = ET.SubElement(grid, "Attribute", Name=k, Center="Cell",
                                        AttributeType="Vector" if len(shp) == 4 else "Scalar")
-                    _data_item(at, fl[k], f"{rel}:/snapshots/{name}/fluid/{k}")
+                    _data_item(at, fl[k], f"{base}/fluid/{k}")
     ET.indent(root)
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out, "wb") as fh:

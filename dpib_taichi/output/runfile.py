@@ -1,22 +1,40 @@
-"""The run file ``run.h5`` (its layout: docs/runfile.md) and its crash-safe flush protocol.
+"""The run folder (``run.h5``, ``snapshots/``, ``checkpoint.h5``; layout: docs/runfile.md) and
+its crash-safe flush protocol.
 
-Layout: root attributes (scene, version, taichi_version, arch, steps,
-sim_time, wall_seconds, compile_seconds, status, derived quantities),
-``/series/*`` (one row per series interval), ``/snapshots/NNNNNN/`` (attribute
-``time``; ``particles/position`` ...), ``/checkpoint/`` (full state to resume).
+Layout: ``run.h5`` holds the root attributes (scene, version, taichi_version, arch, steps,
+sim_time, wall_seconds, output_seconds, status, derived quantities), ``/series/*`` and
+``/intruder/*`` (one row per series interval) and links: ``/snapshots/NNNNNN`` is an HDF5
+external link to ``snapshots/NNNNNN.h5`` (root attribute ``time``; ``particles/position`` ...),
+``/checkpoint`` one to ``checkpoint.h5`` (the state to resume from). Readers open run.h5 and
+read ``f["snapshots/000000/particles/position"]`` or ``f["checkpoint"]`` as if they were inside
+it (HDF5 resolves a relative external link against the folder of the file that holds it).
 
-Write failures (a full disk, a file size limit) are OutputError (exit 3): the copy is
-removed and ``run.h5`` stays as its last complete flush left it. A flush first checks the free
-space and the file size limit (cheap: statvfs, getrlimit), then writes the copy in a forked
-child (:func:`isolated`), so that an HDF5 write error cannot leave this process's HDF5 in a
-state that crashes it.
+Why several files: a flush then writes only what is new. Each snapshot is written once, to its
+own file, and never rewritten; the checkpoint (fixed size) is one file rewritten whole; run.h5,
+small now (rows and links), is rewritten by copy and rename. In-place appends to one HDF5 file
+would be cheaper still but are not crash safe (a kill in the middle of a write may leave its
+metadata half written), so every file is written under a temporary name, fsynced and renamed
+(atomic on POSIX), and a flush makes its files visible in this order:
 
-Crash safety: between flushes the file is closed and complete. A flush copies
-the file, appends the buffered rows and snapshots and rewrites the checkpoint
-in the copy, fsyncs it and renames it over ``run.h5`` (atomic on POSIX). A run
-killed at any moment, SIGKILL included, therefore leaves the previous complete
-file. The cost is one file copy per flush; checkpoints are rewritten in place
-(fixed shapes) so the file does not grow with them.
+1. the new snapshot files (``snapshots/NNNNNN.h5``): not yet linked, invisible to readers;
+2. ``run.h5`` (its copy with the new rows, links and attributes renamed over it): the commit;
+3. ``checkpoint.h5``: never newer than run.h5's rows, so that a resume, which cuts the rows and
+   snapshots back to the checkpoint (:func:`truncate_after`), finds every row it keeps. (The
+   first flush of a run renames its checkpoint before run.h5: there is no run.h5 yet, and
+   run.h5 never links a checkpoint that is not there.)
+
+A run killed at any moment, SIGKILL included, therefore leaves run.h5 as its last flush (or the
+one before) left it, every link resolving, and at most orphans: snapshot files no link names
+and ``*.tmp`` files, which :func:`remove_orphans` deletes at a resume and the first flush of a
+new run deletes with every other file of an earlier run in the folder. run.h5's attribute
+``run_id`` (random, set at the run's first flush) is also written into each snapshot file and
+the checkpoint file, and :func:`read_checkpoint` refuses a checkpoint of another run.
+
+Write failures (a full disk, a file size limit) are OutputError (exit 3): the flush's new files
+are removed and the folder stays as its last complete flush left it. A flush first checks the
+free space and the file size limit (cheap: statvfs, getrlimit), then writes all its files under
+temporary names in one forked child (:func:`isolated`), so that an HDF5 write error cannot
+leave this process's HDF5 in a state that crashes it; the fsyncs and renames are the parent's.
 """
 from __future__ import annotations
 
@@ -25,6 +43,8 @@ import re
 import resource
 import shutil
 import signal
+import time
+import uuid
 
 import h5py
 import numpy as np
@@ -32,7 +52,7 @@ import numpy as np
 from ..errors import OutputError
 from .space import SERIES_CHUNK, free_bytes
 
-FLUSH_SLACK = 1 << 16  # bytes of HDF5 metadata a flush may add beyond its arrays
+FLUSH_SLACK = 1 << 16  # bytes of HDF5 metadata a file of a flush may add beyond its arrays
 WHY = "dpib-write-failed: "  # the line by which the writing child names its failure
 
 
@@ -140,18 +160,113 @@ def write_replacing(path: str, work, after: str, tmp: str | None = None):
         raise OutputError(f"{_reason(exc)} writing {path}{after}") from None
 
 
+SNAPSHOTS = "snapshots"  # the folder of the snapshot files, beside run.h5
+CHECKPOINT = "checkpoint.h5"  # the checkpoint file, beside run.h5
+SNAPSHOT_FILE = re.compile(r"^\d{6,}\.h5(\.tmp)?$")  # a snapshot file's name, or its temporary's
+
+
+def run_folder_files(path: str) -> list[str]:
+    """The files of the run whose run file is ``path`` that exist, as the writer names them:
+    run.h5, checkpoint.h5, snapshots/NNNNNN.h5 and their temporaries (run.h5 first)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    names = [path, path + ".tmp", os.path.join(folder, CHECKPOINT), os.path.join(folder, CHECKPOINT + ".tmp")]
+    sdir = os.path.join(folder, SNAPSHOTS)
+    if os.path.isdir(sdir):
+        names += [os.path.join(sdir, n) for n in sorted(os.listdir(sdir)) if SNAPSHOT_FILE.match(n)]
+    return [n for n in names if os.path.isfile(n)]
+
+
+def run_folder_bytes(path: str) -> int:
+    """Bytes of the run's files (:func:`run_folder_files`)."""
+    total = 0
+    for n in run_folder_files(path):
+        try:
+            total += os.path.getsize(n)
+        except OSError:
+            pass
+    return total
+
+
+def _remove(paths):
+    for p in paths:
+        try:
+            os.remove(p)
+        except FileNotFoundError:
+            pass
+
+
+def _fsync_file(path: str):
+    with open(path, "rb+") as fh:
+        os.fsync(fh.fileno())
+
+
+def _write_snapshot(path: str, time: float, data: dict, run_id: str):
+    """One snapshot file: root attributes time and run_id, a group per part (particles, ...)."""
+    with h5py.File(path, "w") as f:
+        f.attrs["time"] = time
+        f.attrs["run_id"] = run_id
+        for sub, arrays in data.items():
+            sg = f.create_group(sub)
+            for k, a in arrays.items():
+                sg.create_dataset(k, data=a)
+
+
+def _write_checkpoint(path: str, checkpoint: dict, run_id: str):
+    with h5py.File(path, "w") as f:
+        f.attrs["run_id"] = run_id
+        for k, v in checkpoint.items():
+            f.create_dataset(k, data=np.asarray(v))
+
+
+def _nbytes(arrays) -> int:
+    return int(sum(np.asarray(a).nbytes for a in arrays))
+
+
+def snapshot_sources(f) -> dict:
+    """{name: (file, path inside it)} of the snapshots of a run file open as ``f``: where the data
+    lies (the snapshot file of an external link; the run file itself for a snapshot group inside
+    it, as in a bed.h5 or a run file of an earlier layout)."""
+    out = {}
+    if "snapshots" not in f:
+        return out
+    g = f["snapshots"]
+    base = os.path.dirname(os.path.abspath(f.filename))
+    for name in g.keys():
+        link = g.get(name, getlink=True)
+        if isinstance(link, h5py.ExternalLink):
+            out[name] = (os.path.normpath(os.path.join(base, link.filename)), link.path)
+        else:
+            out[name] = (os.path.abspath(f.filename), f"/snapshots/{name}")
+    return out
+
+
 class RunWriter:
-    """Buffers output between flushes and writes it with the copy-and-rename protocol."""
+    """Buffers output between flushes and writes it with the protocol of the module docstring."""
 
     def __init__(self, path: str, root_attrs: dict | None = None, create: bool = True):
         self.path = path
-        self.series: dict[str, list] = {}
+        self.folder = os.path.dirname(os.path.abspath(path))
         self.groups: dict[str, dict[str, list]] = {}
         self.snapshots: list[tuple[str, float, dict]] = []
-        self.pending_create = dict(root_attrs or {}) if create else None
-        # bytes of the checkpoint this writer last wrote (rewritten in place: a flush grows the file
-        # only by what a larger one adds); None: not known, counted in full
-        self.checkpoint_bytes = None
+        self.pending_create = None
+        if create:
+            self.pending_create = dict(root_attrs or {})
+            self.pending_create["run_id"] = uuid.uuid4().hex
+        # of the run file on disk, read at the first flush of a continued run: run_id, the
+        # output_seconds so far, the snapshot names it links, whether it links a checkpoint
+        self.run_id = self.pending_create["run_id"] if create else None
+        self.output_seconds = 0.0
+        self.linked: set | None = set() if create else None
+        self.has_checkpoint = False
+
+    def _load(self):
+        if self.linked is not None:
+            return
+        with h5py.File(self.path, "r") as f:
+            self.run_id = str(f.attrs.get("run_id", "")) or uuid.uuid4().hex
+            self.output_seconds = float(f.attrs.get("output_seconds", 0.0))
+            self.linked = set(f["snapshots"].keys()) if "snapshots" in f else set()
+            self.has_checkpoint = f.get("checkpoint", getlink=True) is not None
 
     def _create(self, tmp: str):
         """The first flush makes the file: a run.h5 holds a checkpoint from its first flush on, except
@@ -177,49 +292,114 @@ class RunWriter:
     # ------------------------------------------------------------ flushing
     def pending_bytes(self, checkpoint: dict | None = None) -> int:
         """Bytes of the buffered rows and snapshots and of ``checkpoint`` (their arrays' nbytes)."""
-        total = sum(np.asarray(v).nbytes for cols in self.groups.values() for rows in cols.values() for v in rows)
-        total += sum(np.asarray(a).nbytes for _, _, data in self.snapshots for arrays in data.values()
-                     for a in arrays.values())
-        total += sum(np.asarray(v).nbytes for v in (checkpoint or {}).values())
-        return int(total)
+        total = self._row_bytes()
+        total += sum(self._snapshot_bytes(data) for _, _, data in self.snapshots)
+        return total + _nbytes((checkpoint or {}).values())
+
+    def _row_bytes(self) -> int:
+        return _nbytes(v for cols in self.groups.values() for rows in cols.values() for v in rows)
+
+    @staticmethod
+    def _snapshot_bytes(data: dict) -> int:
+        return _nbytes(a for arrays in data.values() for a in arrays.values())
 
     def flush(self, checkpoint: dict | None = None, attrs: dict | None = None):
-        """Write the buffered output (and ``checkpoint``, ``attrs``) by copy and rename.
+        """Write the buffered output (and ``checkpoint``, ``attrs``): new snapshot files, run.h5 by copy
+        and rename, the checkpoint file (module docstring).
 
-        Before it: the free space of the folder and the file size limit must hold the copy (the
-        file's size, the buffered bytes, what the checkpoint adds beyond the one it replaces in place
-        and FLUSH_SLACK for HDF5's metadata), else OutputError without writing anything. Any
-        error while writing (OSError or an HDF5 error: a full disk, a file size limit) removes the
-        copy and raises OutputError naming the reason and the time; run.h5 stays as the last
-        complete flush left it, and the buffered output stays buffered.
+        Before it: the free space of the folder must hold the flush's new files (the snapshots, a
+        second checkpoint beside the old one until the rename, a copy of run.h5 with the new rows,
+        FLUSH_SLACK of HDF5 metadata each), and the file size limit the largest of them, else
+        OutputError without writing anything. Any error while writing (OSError or an HDF5 error: a
+        full disk, a file size limit) removes the flush's files and raises OutputError naming the
+        reason and the time; the folder stays as the last complete flush left it, and the buffered
+        output stays buffered. The first flush of a new run removes the files of an earlier run in
+        the folder (run.h5 first) once the checks have passed.
         """
+        t0 = time.perf_counter()
         when = f" at t = {float(attrs['sim_time']):.6g} s" if attrs and "sim_time" in attrs else ""
-        tmp = self.path + ".tmp"
-        have = os.path.getsize(self.path) if self.pending_create is None and os.path.exists(self.path) else 0
-        ck = self.pending_bytes(checkpoint) - self.pending_bytes()
-        grows = ck if self.checkpoint_bytes is None else max(0, ck - self.checkpoint_bytes)
-        need = have + self.pending_bytes() + grows + FLUSH_SLACK
-        free = free_bytes(os.path.dirname(os.path.abspath(self.path)))
+        create = self.pending_create is not None
+        self._load()
+        ck_path = os.path.join(self.folder, CHECKPOINT)
+        sdir = os.path.join(self.folder, SNAPSHOTS)
+        sizes = [self._snapshot_bytes(data) + FLUSH_SLACK for _, _, data in self.snapshots]
+        ck_size = _nbytes(checkpoint.values()) + FLUSH_SLACK if checkpoint is not None else 0
+        run_size = (0 if create else os.path.getsize(self.path)) + self._row_bytes() + FLUSH_SLACK
+        need = sum(sizes) + ck_size + run_size
+        free = free_bytes(self.folder)
+        if free is not None and create:
+            free += run_folder_bytes(self.path)  # an earlier run's files, removed first
         if free is not None and need > free:
             raise OutputError(f"no space left on device writing {self.path}{when}: the flush needs about "
                               f"{need / 2**20:.4g} MiB, the disk has {free / 2**20:.4g} MiB free; the run file "
                               "keeps its last complete flush (--resume continues from its checkpoint once "
                               "there is room)")
+        largest = max([run_size, ck_size, *sizes])
         limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
-        if limit != resource.RLIM_INFINITY and need > limit:
+        if limit != resource.RLIM_INFINITY and largest > limit:
             raise OutputError(f"file too large writing {self.path}{when}: the flush needs a file of about "
-                              f"{need / 2**20:.4g} MiB, beyond this process's file size limit (ulimit -f) of "
+                              f"{largest / 2**20:.4g} MiB, beyond this process's file size limit (ulimit -f) of "
                               f"{limit / 2**20:.4g} MiB; the run file keeps its last complete flush")
-        write_replacing(self.path, lambda: self._write(tmp, checkpoint, attrs),
-                        f"{when}; the run file keeps its last complete flush (--resume continues from "
-                        "its checkpoint)", tmp=tmp)
+        after = f"{when}; the run file keeps its last complete flush (--resume continues from its checkpoint)"
+        try:
+            if create:
+                _remove(run_folder_files(self.path))  # an earlier run (--force) or its orphans: run.h5 first
+                _fsync_dir(self.path)
+            if self.snapshots:
+                os.makedirs(sdir, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"{_reason(exc)} writing {self.path}{after}") from None
+        snaps = [(os.path.join(sdir, f"{name}.h5"), name) for name, _, _ in self.snapshots]
+        run_tmp, ck_tmp = self.path + ".tmp", ck_path + ".tmp"
+        prior, run_id = self.output_seconds, self.run_id
+
+        def work():
+            for (final, _), (_, t, data) in zip(snaps, self.snapshots):
+                _write_snapshot(final + ".tmp", t, data, run_id)
+            if checkpoint is not None:
+                _write_checkpoint(ck_tmp, checkpoint, run_id)
+            self._write(run_tmp, checkpoint is not None, attrs, prior + time.perf_counter() - t0)
+
+        renamed, committed = [], False
+        try:
+            isolated(work)
+            for final, name in snaps:
+                _fsync_file(final + ".tmp")
+                os.replace(final + ".tmp", final)
+                if name not in self.linked:
+                    renamed.append(final)
+            if snaps:
+                _fsync_dir(snaps[0][0])
+            if checkpoint is not None:
+                _fsync_file(ck_tmp)
+                if create:  # no run.h5 yet: the checkpoint may come first (run.h5 never links a missing one)
+                    os.replace(ck_tmp, ck_path)
+                    renamed.append(ck_path)
+            _fsync_file(run_tmp)
+            os.replace(run_tmp, self.path)  # the commit
+            committed = True
+            _fsync_dir(self.path)
+        except OSError as exc:
+            _remove([f + ".tmp" for f, _ in snaps] + [ck_tmp, run_tmp] + ([] if committed else renamed))
+            raise OutputError(f"{_reason(exc)} writing {self.path}{after}") from None
         self.pending_create = None
-        if checkpoint is not None:
-            self.checkpoint_bytes = ck
+        self.linked.update(name for _, name in snaps)
+        self.has_checkpoint = self.has_checkpoint or checkpoint is not None
         self.groups = {}
         self.snapshots = []
+        if checkpoint is not None and not create:
+            try:
+                os.replace(ck_tmp, ck_path)
+                _fsync_dir(ck_path)
+            except OSError as exc:
+                _remove([ck_tmp])
+                raise OutputError(f"{_reason(exc)} writing {ck_path}{when}; the run file holds this flush, "
+                                  "the checkpoint is the previous one") from None
+        self.output_seconds = prior + time.perf_counter() - t0
 
-    def _write(self, tmp: str, checkpoint: dict | None, attrs: dict | None):
+    def _write(self, tmp: str, with_checkpoint: bool, attrs: dict | None, output_seconds: float):
+        """run.h5's copy at ``tmp``: the buffered rows appended, a link per new snapshot, the
+        checkpoint's link, the attributes."""
         if self.pending_create is not None:
             self._create(tmp)
         else:
@@ -238,57 +418,80 @@ class RunWriter:
                         g.create_dataset(k, data=arr, maxshape=(None,) + arr.shape[1:],
                                          chunks=(SERIES_CHUNK,) + arr.shape[1:])
             snaps = f.require_group("snapshots")
-            for name, t, data in self.snapshots:
-                if name in snaps:
+            for name, _, _ in self.snapshots:
+                if snaps.get(name, getlink=True) is not None:
                     del snaps[name]
-                s = snaps.create_group(name)
-                s.attrs["time"] = t
-                for sub, arrays in data.items():
-                    sg = s.create_group(sub)
-                    for k, a in arrays.items():
-                        sg.create_dataset(k, data=a)
-            if checkpoint is not None:
-                g = f.require_group("checkpoint")
-                for k, v in checkpoint.items():
-                    v = np.asarray(v)
-                    if k in g and g[k].shape == v.shape and g[k].dtype == v.dtype:
-                        g[k][...] = v
-                    else:
-                        if k in g:
-                            del g[k]
-                        g.create_dataset(k, data=v)
+                snaps[name] = h5py.ExternalLink(f"{SNAPSHOTS}/{name}.h5", "/")
+            if with_checkpoint and not isinstance(f.get("checkpoint", getlink=True), h5py.ExternalLink):
+                if f.get("checkpoint", getlink=True) is not None:  # a checkpoint group of an earlier layout
+                    del f["checkpoint"]
+                f["checkpoint"] = h5py.ExternalLink(CHECKPOINT, "/")
             for k, v in (attrs or {}).items():
                 f.attrs[k] = v
+            f.attrs["output_seconds"] = output_seconds
 
 
 def read_checkpoint(path: str) -> tuple[dict, dict]:
-    """(checkpoint arrays, root attributes) of a run file."""
+    """(checkpoint arrays, root attributes) of a run file; KeyError when it has none (or a
+    checkpoint file of another run: their run_id differ)."""
     with h5py.File(path, "r") as f:
-        if "checkpoint" not in f:
+        if f.get("checkpoint") is None:
             raise KeyError("the run file holds no checkpoint")
-        ck = {k: np.asarray(v) for k, v in f["checkpoint"].items()}
+        g = f["checkpoint"]
+        rid, crid = f.attrs.get("run_id"), g.attrs.get("run_id")
+        if rid is not None and crid is not None and str(rid) != str(crid):
+            raise KeyError(f"{CHECKPOINT} belongs to another run (run_id {crid}, the run file's {rid})")
+        ck = {k: np.asarray(v) for k, v in g.items()}
         attrs = dict(f.attrs)
     return ck, attrs
 
 
+def remove_orphans(path: str) -> list[str]:
+    """Delete the files of the run folder that run.h5 does not link: snapshot files without a
+    link, a checkpoint file without one, and every ``*.tmp`` (what a killed flush may leave).
+    Returns the paths removed."""
+    with h5py.File(path, "r") as f:
+        keep = {os.path.abspath(path)}
+        keep.update(src for src, _ in snapshot_sources(f).values())
+        link = f.get("checkpoint", getlink=True)
+        if isinstance(link, h5py.ExternalLink):
+            keep.add(os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(path)), link.filename)))
+    gone = [p for p in run_folder_files(path) if os.path.abspath(p) not in keep]
+    _remove(gone)
+    return gone
+
+
 def truncate_after(path: str, time: float, step: int | None = None, series_steps: int | None = None,
                    snapshot_steps: int | None = None):
-    """Drop series rows and snapshots later than ``time`` (before resuming from a checkpoint).
+    """Drop series rows and snapshots later than ``time`` (before resuming from a checkpoint), their
+    snapshot files after run.h5 no longer links them, and the orphans (:func:`remove_orphans`).
 
     A run that ended off its schedules wrote a last row and snapshot at its end
     step; when that step is off the schedule, resuming drops them too, so a
     resumed run has exactly the rows of an uninterrupted one.
     """
+    with h5py.File(path, "r") as f:
+        drop = []
+        for name in (f["snapshots"].keys() if "snapshots" in f else ()):
+            g = f["snapshots"].get(name)  # None: a link to a missing file, dropped
+            late = g is None or g.attrs["time"] > time * (1 + 1e-12)
+            off = (step is not None and snapshot_steps and int(name) == step and step % snapshot_steps)
+            if late or off:
+                drop.append(name)
     tmp = path + ".tmp"
-    write_replacing(path, lambda: _truncate(path, tmp, time, step, series_steps, snapshot_steps),
+    write_replacing(path, lambda: _truncate(path, tmp, time, step, series_steps, drop),
                     " (cutting it back to its checkpoint for --resume); the run file is as it was", tmp=tmp)
+    try:
+        remove_orphans(path)
+    except OSError as exc:
+        raise OutputError(f"{_reason(exc)} removing the files {path} no longer links") from None
 
 
-def _truncate(path, tmp, time, step, series_steps, snapshot_steps):
+def _truncate(path, tmp, time, step, series_steps, drop):
     shutil.copyfile(path, tmp)
     with h5py.File(tmp, "r+") as f:
         for gname in list(f.keys()):
-            g = f[gname]
+            g = f.get(gname)
             if gname in ("checkpoint", "snapshots") or not isinstance(g, h5py.Group) or "time" not in g:
                 continue
             keep = int(np.searchsorted(np.asarray(g["time"]), time * (1 + 1e-12), side="right"))
@@ -298,9 +501,5 @@ def _truncate(path, tmp, time, step, series_steps, snapshot_steps):
             for k in g:
                 if g[k].shape[0] > keep:
                     g[k].resize(keep, axis=0)
-        if "snapshots" in f:
-            for name in list(f["snapshots"].keys()):
-                late = f["snapshots"][name].attrs["time"] > time * (1 + 1e-12)
-                off = (step is not None and snapshot_steps and int(name) == step and step % snapshot_steps)
-                if late or off:
-                    del f["snapshots"][name]
+        for name in drop:
+            del f["snapshots"][name]

@@ -1,28 +1,30 @@
 """Disk space of a run's output: the estimate of what a run writes, the free space of a folder,
 and the refusal of a run whose output cannot fit.
 
-Estimate (bytes), from the scene's schedules (scene.derived) and its sizes:
+Estimate (bytes), from the scene's schedules (scene.derived) and its sizes, of the run folder
+(output/runfile.py: run.h5, snapshots/NNNNNN.h5, checkpoint.h5):
 
-    run file  = snapshots * ((10 n + 5 c_gas) r + H)      (position, velocity, angular velocity,
-                                                           radius per bead; voidage, pressure and
-                                                           the 3 velocity components per gas cell;
-                                                           H = SNAPSHOT_HEADERS, the HDF5 object
-                                                           headers of a snapshot's groups and
-                                                           datasets)
-              + ceil(rows / C) C * 48 * 8                 (/series and /intruder: at most 48 columns
+    snapshots  = snapshots * ((10 n + 5 c_gas) r + H)     (one file each: position, velocity, angular
+                                                           velocity, radius per bead; voidage, pressure
+                                                           and the 3 velocity components per gas cell;
+                                                           H = SNAPSHOT_HEADERS, the HDF5 superblock and
+                                                           object headers of a snapshot file)
+    run.h5     = ceil(rows / C) C * 48 * 8                (/series and /intruder: at most 48 columns
                                                            of 8 bytes a row, in chunks of C =
                                                            SERIES_CHUNK rows)
-              + FILE_HEADERS                              (root attributes: the scene and the derived
-                                                           quantities; the object headers of the
-                                                           series and checkpoint datasets)
-              + n (41 + 3 S + 3 g + 3 i) r + n (8 + 4 S)  (the checkpoint: x v w f t vp wp, wall_dt
-                                                           (6 walls), radius mass, hist_dt (S slots),
-                                                           f_ext (g = 1 with gas), int_dt (i = 1 with
-                                                           an intruder); pid, hist_n, hist_pid)
-              + 6 c_gas r                                 (the checkpoint's gas fields)
-    peak      = 2 run file                                (a flush copies the file, then renames)
-    frames    = frames * W H 3                            (PNG frames, at most their raw RGB size)
-    video     = frames / 10                               (the MP4 of the frames)
+               + FILE_HEADERS + snapshots * LINK_BYTES    (root attributes: the scene and the derived
+                                                           quantities; the series' object headers; a
+                                                           link per snapshot)
+    checkpoint = n (41 + 3 S + 3 g + 3 i) r + n (8 + 4 S) (x v w f t vp wp, wall_dt (6 walls), radius
+                                                           mass, hist_dt (S slots), f_ext (g = 1 with
+                                                           gas), int_dt (i = 1 with an intruder); pid,
+                                                           hist_n, hist_pid)
+               + 6 c_gas r + CHECKPOINT_HEADERS           (its gas fields; its file's headers)
+    run folder = snapshots + run.h5 + checkpoint
+    peak       = run folder + checkpoint + run.h5         (a flush writes a new checkpoint and a copy of
+                                                           run.h5 beside the old ones, then renames)
+    frames     = frames * W H 3                           (PNG frames, at most their raw RGB size)
+    video      = frames / 10                              (the MP4 of the frames)
 
 with n beads, c_gas gas cells, r the bytes of a real (8 for f64, 4 for f32), S the history
 slots, snapshots = floor(S_end / s_snap) + 1 + (1 when the end is off the schedule) and rows
@@ -35,8 +37,10 @@ import os
 from ..errors import UsageError
 
 MiB = 2 ** 20
-SNAPSHOT_HEADERS = 10 * 1024  # bytes of HDF5 metadata of one snapshot (2-3 groups, 4-9 datasets)
-FILE_HEADERS = 64 * 1024  # bytes of the root attributes and the series' and checkpoint's object headers
+SNAPSHOT_HEADERS = 12 * 1024  # bytes of HDF5 metadata of one snapshot file (2-3 groups, 4-9 datasets)
+FILE_HEADERS = 64 * 1024  # bytes of run.h5's root attributes and the series' object headers
+LINK_BYTES = 256  # bytes of run.h5 per snapshot link (the link message and its share of the group)
+CHECKPOINT_HEADERS = 32 * 1024  # bytes of the checkpoint file's superblock and object headers (<= 50 datasets)
 SERIES_CHUNK = 256  # rows per chunk of a series dataset (output/runfile.py writes them so)
 
 
@@ -46,8 +50,8 @@ def _scheduled(end_steps: int, every: int) -> int:
 
 
 def output_bytes(scene) -> dict:
-    """{'run_file', 'peak', 'frames', 'total'}: the estimate of the module docstring (bytes);
-    total = peak + frames (with the video)."""
+    """{'snapshots', 'run_h5', 'checkpoint', 'run_file' (the run folder), 'peak', 'frames', 'total'}:
+    the estimate of the module docstring (bytes); total = peak + frames (with the video)."""
     d, dd = scene.data, scene.derived
     n = int(dd["n_beads"])
     r = 8 if d["time"]["precision"] == "f64" else 4
@@ -63,15 +67,20 @@ def output_bytes(scene) -> dict:
     rows = _scheduled(end, int(dd["series_steps"]))
     g, i = int("fluid" in d), int("intruder" in d)
     rows = -(-rows // SERIES_CHUNK) * SERIES_CHUNK
-    run_file = (snaps * ((10 * n + 5 * cells) * r + SNAPSHOT_HEADERS) + rows * 48 * 8 + FILE_HEADERS
-                + n * (41 + 3 * S + 3 * g + 3 * i) * r + n * (8 + 4 * S) + 6 * cells * r)
+    snapshots = snaps * ((10 * n + 5 * cells) * r + SNAPSHOT_HEADERS)
+    run_h5 = rows * 48 * 8 + FILE_HEADERS + snaps * LINK_BYTES
+    checkpoint = (n * (41 + 3 * S + 3 * g + 3 * i) * r + n * (8 + 4 * S) + 6 * cells * r
+                  + CHECKPOINT_HEADERS)
+    run_file = snapshots + run_h5 + checkpoint
+    peak = run_file + checkpoint + run_h5
     frames = 0
     if "render" in d:
         from ..render.live import render_steps
         k = _scheduled(end, render_steps(scene))
         frames = k * d["render"]["width"] * d["render"]["height"] * 3
         frames += frames // 10
-    return dict(run_file=run_file, peak=2 * run_file, frames=frames, total=2 * run_file + frames)
+    return dict(snapshots=snapshots, run_h5=run_h5, checkpoint=checkpoint, run_file=run_file, peak=peak,
+                frames=frames, total=peak + frames)
 
 
 def free_bytes(folder: str) -> int | None:
@@ -85,15 +94,18 @@ def free_bytes(folder: str) -> int | None:
 
 def check_room(scene, folder: str, run_path: str):
     """Refuse (UsageError, exit 2) a run whose estimated output exceeds the free space of
-    ``folder``; a run file that the run continues or replaces counts as room already taken."""
+    ``folder``; the files of a run that the run continues or replaces (run.h5, its snapshot files,
+    its checkpoint) count as room already taken."""
     free = free_bytes(folder)
     if free is None:
         return
     est = output_bytes(scene)
-    have = os.path.getsize(run_path) if os.path.isfile(run_path) else 0
+    from .runfile import run_folder_bytes
+    have = run_folder_bytes(run_path)
     need = est["total"] - have
     if need > free:
-        parts = f"a run file of about {est['run_file'] / MiB:.4g} MiB, twice that at a flush (copy and rename)"
+        parts = (f"a run folder of about {est['run_file'] / MiB:.4g} MiB, {est['peak'] / MiB:.4g} MiB during a "
+                 "flush (a new checkpoint and a copy of run.h5 beside the old ones)")
         if est["frames"]:
             parts += f", frames and video up to {est['frames'] / MiB:.4g} MiB"
         raise UsageError(f"--out {folder}: the run's output needs about {need / MiB:.4g} MiB ({parts}) but "

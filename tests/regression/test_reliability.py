@@ -110,12 +110,14 @@ def test_sigterm_stops_at_a_checkpoint_lock_refuses_a_second_run_and_resume_is_b
         assert np.array_equal(got[0][k], ref_got[0][k]), k
     for k in ref_got[1]:
         assert np.array_equal(got[1][k], ref_got[1][k]), k
-    # the estimate that `dpib run` checks against the free space (output/space.py) is of the file's
-    # size, on the safe side: at least the size, at most 25% more (HDF5 headers are estimated)
+    # the estimate that `dpib run` checks against the free space (output/space.py) is of the run
+    # folder's size (run.h5, snapshots/, checkpoint.h5), on the safe side: at least the size, at most
+    # 25% more (HDF5 headers are estimated)
+    from dpib_taichi.output.runfile import run_folder_bytes
     from dpib_taichi.output.space import output_bytes
     from dpib_taichi.scene.load import load_scene
     est = output_bytes(load_scene(str(scene_file), [f"time.end={t_end}"], place=False))["run_file"]
-    size = (ref / "run.h5").stat().st_size
+    size = run_folder_bytes(str(ref / "run.h5"))
     assert size <= est <= 1.25 * size, (est, size)
 
 
@@ -217,8 +219,9 @@ def test_no_room_for_the_flush_or_the_run_is_refused_naming_both_figures(scene_f
     from dpib_taichi.scene.load import load_scene
     sc = load_scene(str(scene_file), place=False)
     est = space.output_bytes(sc)
-    # 300 beads, 201 snapshots of 10 f64 each, twice the file at a flush
-    assert est["peak"] == 2 * est["run_file"] and est["run_file"] > 201 * 300 * 80
+    # 300 beads, 201 snapshots of 10 f64 each; at a flush a second checkpoint and a copy of run.h5
+    assert est["run_file"] == est["snapshots"] + est["run_h5"] + est["checkpoint"]
+    assert est["peak"] == est["run_file"] + est["checkpoint"] + est["run_h5"] and est["snapshots"] > 201 * 300 * 80
     monkeypatch.setattr(space, "free_bytes", lambda folder: est["total"] // 2)
     from dpib_taichi.errors import UsageError
     with pytest.raises(UsageError, match=r"needs about .* MiB .* but the disk has .* MiB free"):
