@@ -11,7 +11,7 @@ it (HDF5 resolves a relative external link against the folder of the file that h
 
 Why several files: a flush then writes only what is new. Each snapshot is written once, to its
 own file, and never rewritten; the checkpoint (fixed size) is one file rewritten whole; run.h5,
-small now (rows and links), is rewritten by copy and rename. In-place appends to one HDF5 file
+small (rows and links), is rewritten by copy and rename. In-place appends to one HDF5 file
 would be cheaper still but are not crash safe (a kill in the middle of a write may leave its
 metadata half written), so every file is written under a temporary name, fsynced and renamed
 (atomic on POSIX), and a flush makes its files visible in this order:
@@ -43,6 +43,7 @@ import re
 import resource
 import shutil
 import signal
+import sys
 import time
 import uuid
 
@@ -79,13 +80,16 @@ def isolated(work):
     crash in the file's close or at the interpreter's end. In a child the parent's HDF5 never
     sees the failure: the child ends with os._exit (no HDF5 shutdown), its stderr (HDF5's error
     stack) goes to a pipe that the parent reads for the errno, and a crash is only the child's.
-    The child ignores SIGINT and SIGTERM (the parent decides when to stop)."""
+    The child ignores SIGINT and SIGTERM (the parent decides when to stop) and is killed when the
+    parent dies (:func:`_die_with`)."""
     r, w = os.pipe()
+    parent = os.getpid()
     pid = os.fork()
     if pid == 0:  # the child: nothing here may return or raise
         code = 0
         try:
             os.close(r)
+            _die_with(parent)
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
             os.dup2(w, 2)
@@ -123,6 +127,19 @@ def isolated(work):
     sig = os.WTERMSIG(status) if os.WIFSIGNALED(status) else None
     raise WriteFailed(f"the writing process died ({signal.Signals(sig).name})" if sig
                       else f"the writing process failed (exit status {os.waitstatus_to_exitcode(status)})")
+
+
+def _die_with(parent: int):
+    """In the writing child: end when the parent ends (Linux: PR_SET_PDEATHSIG), so that a child
+    of a killed run cannot go on writing temporary files that a later run of the folder writes too."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent ended before the call
+        os._exit(1)
 
 
 class WriteFailed(OSError):

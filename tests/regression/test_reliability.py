@@ -151,25 +151,33 @@ def test_a_write_failure_is_a_run_failure_with_the_reason_and_the_run_file_resum
     """Writes that fail (a file size limit, ulimit -f, set in the child with SIGXFSZ ignored, so
     writes fail with EFBIG as on a full disk they fail with ENOSPC; no root needed): exit 3, the
     reason and the time in the message, no traceback and no crash; the run file stays readable
-    with its last checkpoint, and --resume (without the limit) finishes the run."""
+    with its last checkpoint, and --resume (without the limit) finishes the run. No file of the run
+    folder grows past its first flush but run.h5 (rows), so the limit is set for a resume, between
+    run.h5's size and the checkpoint file's: the resume's first flush (run.h5 alone) passes, its
+    first checkpoint does not."""
     out = tmp_path / "full"
-    code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
-            "resource.setrlimit(resource.RLIMIT_FSIZE, (600000, 600000)); "
-            "from dpib_taichi.cli import main; sys.exit(main(sys.argv[1:]))")
-    args = ["run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--set", "time.end=0.02",
+    args = ["run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet",
             "--set", "output.snapshot_interval=0.001"]
-    p = subprocess.run([sys.executable, "-c", code, *args], env=child_env(), capture_output=True, text=True,
-                       timeout=300)
+    dpib(*args, "--set", "time.end=0.005")
+    small, ck_size = (out / "run.h5").stat().st_size, (out / "checkpoint.h5").stat().st_size
+    limit = (small + ck_size) // 2
+    assert small + (1 << 16) < limit < ck_size, (small, ck_size)  # run.h5 fits with FLUSH_SLACK
+    code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+            f"resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, {limit})); "
+            "from dpib_taichi.cli import main; sys.exit(main(sys.argv[1:]))")
+    p = subprocess.run([sys.executable, "-c", code, *args, "--resume", "--set", "time.end=0.02"], env=child_env(),
+                       capture_output=True, text=True, timeout=300)
     assert p.returncode == 3, p.stderr
     assert "file too large writing" in p.stderr and "at t = " in p.stderr
     assert "Traceback" not in p.stderr
     with h5py.File(out / "run.h5", "r") as f:
         assert "checkpoint" in f and int(f["checkpoint/step"][()]) >= 0
         assert f.attrs["status"] in ("running",) or str(f.attrs["status"]).startswith("failed: file too large")
-    assert not (out / "run.h5.tmp").exists()
-    dpib(*args, "--resume")
+    assert not [q.name for q in out.rglob("*.tmp")]
+    dpib(*args, "--resume", "--set", "time.end=0.02")
     with h5py.File(out / "run.h5", "r") as f:
         assert f.attrs["status"] == "finished"
+        assert sorted(f["snapshots"]) == sorted(q.stem for q in (out / "snapshots").iterdir())
 
 
 def test_a_failed_write_in_the_writing_process_keeps_the_run_file(tmp_path, monkeypatch):
