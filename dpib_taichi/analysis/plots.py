@@ -252,7 +252,7 @@ def plot_series(run, out_dir, prefix: str = "series_", dpi: int = 120) -> list:
 
 def plot_runs(target, out_dir=None, log=print) -> list:
     """`dpib plot`: the figures of a run file, or of every run file in a folder
-    (``*/run.h5``, ``*.h5``), under out_dir (default ``<folder>/plots``); returns the paths.
+    (``*/run.h5``, ``*.h5`` but a run folder's checkpoint.h5), under out_dir (default ``<folder>/plots``); returns the paths.
 
     One intruder run: its Figs. 2-4 and 9; several: the sweep figures (Figs. 2-7); a run
     without an intruder, or one that ended before the first contact: its /series diagnostics.
@@ -268,7 +268,9 @@ def plot_runs(target, out_dir=None, log=print) -> list:
     if os.path.isfile(target):
         runs = [target]
     elif os.path.isdir(target):
-        runs = sorted(set(glob.glob(os.path.join(target, "*", "run.h5")) + glob.glob(os.path.join(target, "*.h5"))))
+        from ..output.runfile import CHECKPOINT  # a run folder's checkpoint file is no run file
+        runs = sorted(set(glob.glob(os.path.join(target, "*", "run.h5")) + glob.glob(os.path.join(target, "*.h5")))
+                      - set(glob.glob(os.path.join(target, CHECKPOINT))))
         if not runs:
             raise UsageError(f"{target}: no run files in it (looked for */run.h5 and *.h5)")
     else:

@@ -99,3 +99,33 @@ def test_missing_and_empty_run_files(tmp_path):
         f.create_group("snapshots")
     with pytest.raises(ExportError, match="no snapshots"):
         write_lammps_dump(empty)
+
+
+def test_xdmf_of_a_run_folder_points_at_the_snapshot_files(tmp_path):
+    """A run folder as RunWriter writes it (snapshots in snapshots/NNNNNN.h5, linked from run.h5):
+    every DataItem names a snapshot file (not run.h5, whose external links an XDMF reader may not
+    follow) and a dataset in it of the DataItem's shape; the LAMMPS dump reads through the links."""
+    from dpib_taichi.output.runfile import RunWriter
+    rng = np.random.default_rng(4)
+    run = tmp_path / "run" / "run.h5"
+    run.parent.mkdir()
+    w = RunWriter(str(run), dict(scene=SCENE))
+    pos = {}
+    for step in (0, 250):
+        pos[step] = rng.uniform(0, 1, (5, 3)) * BOX
+        w.add_snapshot(step, step * 1e-5, {"particles": dict(position=pos[step], velocity=np.zeros((5, 3)),
+                                                             radius=np.full(5, 2e-4)),
+                                           "fluid": dict(voidage=rng.uniform(0.3, 1, (2, 3, 4)))})
+        w.flush(None, dict(sim_time=step * 1e-5))
+    out = write_xdmf(run, tmp_path / "x" / "run.xdmf")
+    items = [e for e in ET.parse(out).getroot().iter("DataItem") if e.get("Format") == "HDF"]
+    assert len(items) == 2 * 3 + 2
+    for e in items:
+        fname, dpath = e.text.strip().split(":", 1)
+        target = (out.parent / fname).resolve()
+        assert target.parent == (run.parent / "snapshots").resolve() and target.suffix == ".h5", fname
+        with h5py.File(target, "r") as f:
+            assert tuple(int(s) for s in e.get("Dimensions").split()) == f[dpath].shape, dpath
+    frames = read_lammps_dump(write_lammps_dump(run, tmp_path / "run.dump"))
+    assert [fr["timestep"] for fr in frames] == [0, 250]
+    assert np.array_equal(frames[1]["atoms"][:, 3:6], pos[250])
