@@ -446,6 +446,8 @@ class RunWriter:
             for k, v in (attrs or {}).items():
                 f.attrs[k] = v
             f.attrs["output_seconds"] = output_seconds
+            if "run_id" not in f.attrs:  # a run file of an earlier layout, continued
+                f.attrs["run_id"] = self.run_id
 
 
 def read_checkpoint(path: str) -> tuple[dict, dict]:
