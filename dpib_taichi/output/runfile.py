@@ -270,11 +270,10 @@ class RunWriter:
             self.pending_create = dict(root_attrs or {})
             self.pending_create["run_id"] = uuid.uuid4().hex
         # of the run file on disk, read at the first flush of a continued run: run_id, the
-        # output_seconds so far, the snapshot names it links, whether it links a checkpoint
+        # output_seconds so far, the snapshot names it links
         self.run_id = self.pending_create["run_id"] if create else None
         self.output_seconds = 0.0
         self.linked: set | None = set() if create else None
-        self.has_checkpoint = False
 
     def _load(self):
         if self.linked is not None:
@@ -283,7 +282,6 @@ class RunWriter:
             self.run_id = str(f.attrs.get("run_id", "")) or uuid.uuid4().hex
             self.output_seconds = float(f.attrs.get("output_seconds", 0.0))
             self.linked = set(f["snapshots"].keys()) if "snapshots" in f else set()
-            self.has_checkpoint = f.get("checkpoint", getlink=True) is not None
 
     def _create(self, tmp: str):
         """The first flush makes the file: a run.h5 holds a checkpoint from its first flush on, except
@@ -401,7 +399,6 @@ class RunWriter:
             raise OutputError(f"{_reason(exc)} writing {self.path}{after}") from None
         self.pending_create = None
         self.linked.update(name for _, name in snaps)
-        self.has_checkpoint = self.has_checkpoint or checkpoint is not None
         self.groups = {}
         self.snapshots = []
         if checkpoint is not None and not create:
