@@ -282,16 +282,15 @@ def test_run_scene_from_python_gives_the_command_lines_run(scene_file, reference
 def test_resume_refuses_a_checkpoint_of_another_layout(reference, scene_file, tmp_path):
     """A checkpoint without a field this version restores (here the beads' predicted angular
     velocities, as a run file of another layout would be): --resume exits 2 naming the field,
-    and the run file is left byte for byte (refused before it is truncated)."""
+    and the run folder is left byte for byte (refused before it is truncated)."""
     import shutil
     out = tmp_path / "out"
-    out.mkdir()
-    shutil.copy(reference[-1], out / "run.h5")
-    with h5py.File(out / "run.h5", "a") as f:
-        del f["checkpoint/wp"]
-    before = (out / "run.h5").read_bytes()
+    shutil.copytree(os.path.dirname(reference[-1]), out)  # the run folder: run.h5, snapshots/, checkpoint.h5
+    with h5py.File(out / "checkpoint.h5", "a") as f:
+        del f["wp"]
+    before = {q: q.read_bytes() for q in out.rglob("*.h5")}
     p = dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--resume",
              "--set", "time.end=0.03", check=False)
     assert p.returncode == 2, p.stderr
     assert "lacks wp" in p.stderr and "Traceback" not in p.stderr, p.stderr
-    assert (out / "run.h5").read_bytes() == before
+    assert {q: q.read_bytes() for q in out.rglob("*.h5")} == before
