@@ -46,6 +46,10 @@ def read_beads(path: str, base: str | None = None) -> Beads:
         if not len(snaps):
             raise ValueError(f"{path} has no snapshots")
         last = sorted(snaps.keys())[-1]
+        if snaps.get(last) is None:  # an external link to a snapshot file that is not there
+            link = snaps.get(last, getlink=True)
+            raise ValueError(f"{path}: its snapshot {last} is in {getattr(link, 'filename', '?')}, which is "
+                             "missing (a run is its folder: copy run.h5 with its snapshots/)")
         g = snaps[last]["particles"]
         return Beads(np.asarray(g["position"]), np.asarray(g["velocity"]),
                      np.asarray(g["angular_velocity"]), np.asarray(g["radius"]))
