@@ -51,7 +51,7 @@ import h5py
 import numpy as np
 
 from ..errors import OutputError
-from .space import SERIES_CHUNK, free_bytes
+from .space import CHECKPOINT, SERIES_CHUNK, SNAPSHOTS, free_bytes, run_folder_bytes, run_folder_files
 
 FLUSH_SLACK = 1 << 16  # bytes of HDF5 metadata a file of a flush may add beyond its arrays
 WHY = "dpib-write-failed: "  # the line by which the writing child names its failure
@@ -175,33 +175,6 @@ def write_replacing(path: str, work, after: str, tmp: str | None = None):
         except OSError:
             pass
         raise OutputError(f"{_reason(exc)} writing {path}{after}") from None
-
-
-SNAPSHOTS = "snapshots"  # the folder of the snapshot files, beside run.h5
-CHECKPOINT = "checkpoint.h5"  # the checkpoint file, beside run.h5
-SNAPSHOT_FILE = re.compile(r"^\d{6,}\.h5(\.tmp)?$")  # a snapshot file's name, or its temporary's
-
-
-def run_folder_files(path: str) -> list[str]:
-    """The files of the run whose run file is ``path`` that exist, as the writer names them:
-    run.h5, checkpoint.h5, snapshots/NNNNNN.h5 and their temporaries (run.h5 first)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    names = [path, path + ".tmp", os.path.join(folder, CHECKPOINT), os.path.join(folder, CHECKPOINT + ".tmp")]
-    sdir = os.path.join(folder, SNAPSHOTS)
-    if os.path.isdir(sdir):
-        names += [os.path.join(sdir, n) for n in sorted(os.listdir(sdir)) if SNAPSHOT_FILE.match(n)]
-    return [n for n in names if os.path.isfile(n)]
-
-
-def run_folder_bytes(path: str) -> int:
-    """Bytes of the run's files (:func:`run_folder_files`)."""
-    total = 0
-    for n in run_folder_files(path):
-        try:
-            total += os.path.getsize(n)
-        except OSError:
-            pass
-    return total
 
 
 def _remove(paths):

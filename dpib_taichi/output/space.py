@@ -33,6 +33,7 @@ alike. The free space is statvfs's f_bavail * f_frsize (what an unprivileged pro
 from __future__ import annotations
 
 import os
+import re
 
 from ..errors import UsageError
 
@@ -42,6 +43,33 @@ FILE_HEADERS = 64 * 1024  # bytes of run.h5's root attributes and the series' ob
 LINK_BYTES = 256  # bytes of run.h5 per snapshot link (the link message and its share of the group)
 CHECKPOINT_HEADERS = 32 * 1024  # bytes of the checkpoint file's superblock and object headers (<= 50 datasets)
 SERIES_CHUNK = 256  # rows per chunk of a series dataset (output/runfile.py writes them so)
+
+
+SNAPSHOTS = "snapshots"  # the folder of the snapshot files, beside run.h5
+CHECKPOINT = "checkpoint.h5"  # the checkpoint file, beside run.h5
+SNAPSHOT_FILE = re.compile(r"^\d{6,}\.h5(\.tmp)?$")  # a snapshot file's name, or its temporary's
+
+
+def run_folder_files(path: str) -> list[str]:
+    """The files of the run whose run file is ``path`` that exist, as the writer (output/runfile.py)
+    names them: run.h5, checkpoint.h5, snapshots/NNNNNN.h5 and their temporaries (run.h5 first)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    names = [path, path + ".tmp", os.path.join(folder, CHECKPOINT), os.path.join(folder, CHECKPOINT + ".tmp")]
+    sdir = os.path.join(folder, SNAPSHOTS)
+    if os.path.isdir(sdir):
+        names += [os.path.join(sdir, n) for n in sorted(os.listdir(sdir)) if SNAPSHOT_FILE.match(n)]
+    return [n for n in names if os.path.isfile(n)]
+
+
+def run_folder_bytes(path: str) -> int:
+    """Bytes of the run's files (:func:`run_folder_files`)."""
+    total = 0
+    for n in run_folder_files(path):
+        try:
+            total += os.path.getsize(n)
+        except OSError:
+            pass
+    return total
 
 
 def _scheduled(end_steps: int, every: int) -> int:
@@ -100,7 +128,6 @@ def check_room(scene, folder: str, run_path: str):
     if free is None:
         return
     est = output_bytes(scene)
-    from .runfile import run_folder_bytes
     have = run_folder_bytes(run_path)
     need = est["total"] - have
     if need > free:

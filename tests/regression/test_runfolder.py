@@ -110,7 +110,8 @@ def test_sigkill_at_random_moments_leaves_a_consistent_resumable_folder(tmp_path
     for trial in range(8):
         proc = subprocess.Popen([sys.executable, "-c", WRITER, path, str(end), str(n)], cwd=ROOT,
                                 env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        assert proc.stdout.readline().startswith("start")
+        line = proc.stdout.readline()
+        assert line.startswith("start"), (trial, line, proc.communicate(timeout=60))
         time.sleep(float(rng.uniform(0.05, 0.6)))
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
@@ -118,7 +119,10 @@ def test_sigkill_at_random_moments_leaves_a_consistent_resumable_folder(tmp_path
         _, err = proc.communicate(timeout=60)
         assert proc.returncode in (0, -signal.SIGKILL), err
         time.sleep(0.05)  # the writing child dies with its parent (PR_SET_PDEATHSIG)
-        check_folder(path, after_cut=False)
+        try:
+            check_folder(path, after_cut=False)
+        except AssertionError as exc:
+            raise AssertionError(f"after kill {trial}: {exc}; folder: {sorted(os.listdir(tmp_path))}") from None
     assert kills >= 4
     p = subprocess.run([sys.executable, "-c", WRITER, path, str(end), str(n)], cwd=ROOT, env=child_env(),
                        capture_output=True, text=True, timeout=600)
