@@ -110,12 +110,14 @@ def test_sigterm_stops_at_a_checkpoint_lock_refuses_a_second_run_and_resume_is_b
         assert np.array_equal(got[0][k], ref_got[0][k]), k
     for k in ref_got[1]:
         assert np.array_equal(got[1][k], ref_got[1][k]), k
-    # the estimate that `dpib run` checks against the free space (output/space.py) is of the file's
-    # size, on the safe side: at least the size, at most 25% more (HDF5 headers are estimated)
+    # the estimate that `dpib run` checks against the free space (output/space.py) is of the run
+    # folder's size (run.h5, snapshots/, checkpoint.h5), on the safe side: at least the size, at most
+    # 25% more (HDF5 headers are estimated)
+    from dpib_taichi.output.runfile import run_folder_bytes
     from dpib_taichi.output.space import output_bytes
     from dpib_taichi.scene.load import load_scene
     est = output_bytes(load_scene(str(scene_file), [f"time.end={t_end}"], place=False))["run_file"]
-    size = (ref / "run.h5").stat().st_size
+    size = run_folder_bytes(str(ref / "run.h5"))
     assert size <= est <= 1.25 * size, (est, size)
 
 
@@ -149,25 +151,33 @@ def test_a_write_failure_is_a_run_failure_with_the_reason_and_the_run_file_resum
     """Writes that fail (a file size limit, ulimit -f, set in the child with SIGXFSZ ignored, so
     writes fail with EFBIG as on a full disk they fail with ENOSPC; no root needed): exit 3, the
     reason and the time in the message, no traceback and no crash; the run file stays readable
-    with its last checkpoint, and --resume (without the limit) finishes the run."""
+    with its last checkpoint, and --resume (without the limit) finishes the run. No file of the run
+    folder grows past its first flush but run.h5 (rows), so the limit is set for a resume, between
+    run.h5's size and the checkpoint file's: the resume's first flush (run.h5 alone) passes, its
+    first checkpoint does not."""
     out = tmp_path / "full"
-    code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
-            "resource.setrlimit(resource.RLIMIT_FSIZE, (600000, 600000)); "
-            "from dpib_taichi.cli import main; sys.exit(main(sys.argv[1:]))")
-    args = ["run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--set", "time.end=0.02",
+    args = ["run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet",
             "--set", "output.snapshot_interval=0.001"]
-    p = subprocess.run([sys.executable, "-c", code, *args], env=child_env(), capture_output=True, text=True,
-                       timeout=300)
+    dpib(*args, "--set", "time.end=0.005")
+    small, ck_size = (out / "run.h5").stat().st_size, (out / "checkpoint.h5").stat().st_size
+    limit = (small + ck_size) // 2
+    assert small + (1 << 16) < limit < ck_size, (small, ck_size)  # run.h5 fits with FLUSH_SLACK
+    code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+            f"resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, {limit})); "
+            "from dpib_taichi.cli import main; sys.exit(main(sys.argv[1:]))")
+    p = subprocess.run([sys.executable, "-c", code, *args, "--resume", "--set", "time.end=0.02"], env=child_env(),
+                       capture_output=True, text=True, timeout=300)
     assert p.returncode == 3, p.stderr
     assert "file too large writing" in p.stderr and "at t = " in p.stderr
     assert "Traceback" not in p.stderr
     with h5py.File(out / "run.h5", "r") as f:
         assert "checkpoint" in f and int(f["checkpoint/step"][()]) >= 0
         assert f.attrs["status"] in ("running",) or str(f.attrs["status"]).startswith("failed: file too large")
-    assert not (out / "run.h5.tmp").exists()
-    dpib(*args, "--resume")
+    assert not [q.name for q in out.rglob("*.tmp")]
+    dpib(*args, "--resume", "--set", "time.end=0.02")
     with h5py.File(out / "run.h5", "r") as f:
         assert f.attrs["status"] == "finished"
+        assert sorted(f["snapshots"]) == sorted(q.stem for q in (out / "snapshots").iterdir())
 
 
 def test_a_failed_write_in_the_writing_process_keeps_the_run_file(tmp_path, monkeypatch):
@@ -217,8 +227,9 @@ def test_no_room_for_the_flush_or_the_run_is_refused_naming_both_figures(scene_f
     from dpib_taichi.scene.load import load_scene
     sc = load_scene(str(scene_file), place=False)
     est = space.output_bytes(sc)
-    # 300 beads, 201 snapshots of 10 f64 each, twice the file at a flush
-    assert est["peak"] == 2 * est["run_file"] and est["run_file"] > 201 * 300 * 80
+    # 300 beads, 201 snapshots of 10 f64 each; at a flush a second checkpoint and a copy of run.h5
+    assert est["run_file"] == est["snapshots"] + est["run_h5"] + est["checkpoint"]
+    assert est["peak"] == est["run_file"] + est["checkpoint"] + est["run_h5"] and est["snapshots"] > 201 * 300 * 80
     monkeypatch.setattr(space, "free_bytes", lambda folder: est["total"] // 2)
     from dpib_taichi.errors import UsageError
     with pytest.raises(UsageError, match=r"needs about .* MiB .* but the disk has .* MiB free"):
