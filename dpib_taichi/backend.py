@@ -27,7 +27,7 @@ import os
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
 ARCHES = ("cpu", "gpu", "cuda", "vulkan", "metal")
-PRECISIONS = ("f64", "f32")
+PRECISIONS = ("f64", "f32", "mixed")
 
 _state: dict = {"settings": None, "arch": None}
 
@@ -40,8 +40,9 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
          debug: bool = False) -> str:
     """Initialise Taichi once; re-initialise only when the settings change.
 
-    arch: one of ARCHES; precision: "f64" or "f32" (the default float type of
-    every field and kernel); threads: CPU thread count (None: all cores).
+    arch: one of ARCHES; precision: "f64", "f32" (the default float type of every field
+    and kernel) or "mixed" (f64 default float, f32 for the fields of role "low":
+    physics/layout.py); threads: CPU thread count (None: all cores).
     Returns the arch actually in use ("x64", "cuda", ...).
     """
     if arch not in ARCHES:
@@ -60,7 +61,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
         print(f"note: ignoring TI_ARCH={env_arch}; the arch comes from the scene/CLI")
     ti_arch = {"cpu": ti.cpu, "gpu": ti.gpu, "cuda": ti.cuda,
                "vulkan": ti.vulkan, "metal": ti.metal}[arch]
-    kwargs = dict(arch=ti_arch, default_fp=ti.f64 if precision == "f64" else ti.f32,
+    kwargs = dict(arch=ti_arch, default_fp=ti.f32 if precision == "f32" else ti.f64,
                   default_ip=ti.i32, enable_fallback=False, offline_cache=True,
                   debug=debug, log_level=ti.WARN, random_seed=0, fast_math=arch != "cpu",
                   advanced_optimization=arch != "cpu")
@@ -87,6 +88,6 @@ def precision() -> str | None:
 
 
 def np_real():
-    """The numpy float type matching the Taichi default float."""
+    """The numpy float type matching the Taichi default float (f64 under "mixed")."""
     import numpy as np
     return np.float64 if precision() != "f32" else np.float32

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..physics.dem.constants import NEIGHBOURS
 from ..physics.dem.layout import dem_capacities, dem_fields
-from ..physics.layout import field_bytes, intruder_fields, real_bytes
+from ..physics.layout import field_bytes, intruder_fields
 from . import derived as dv
 
 # throughput measured on a 2-core machine like CI's (benchmarks/results/dem_throughput.md),
@@ -28,7 +28,7 @@ def grid_bytes(cells, precision: str, solver: str = "mgpcg", periodic=(), ib: bo
     """Bytes of the gas (the Grid, the FlowSolver and its PressureSolver on the CPU), counted
     from the tables they allocate from (physics/fluid/layout.py)."""
     from ..physics.fluid.layout import gas_bytes  # here: a scene without gas imports nothing of it
-    return gas_bytes(cells, solver, periodic, ib, real_bytes(precision))
+    return gas_bytes(cells, solver, periodic, ib, precision)
 
 
 def memory_parts(d: dict, n_beads: int, cells, n_markers: int | None = None) -> dict:
@@ -39,20 +39,20 @@ def memory_parts(d: dict, n_beads: int, cells, n_markers: int | None = None) -> 
     of its serial levels follow SERIAL_BELOW_GPU and the whole-solve arrays are left out:
     fluid/layout.gas_bytes(cpu=False) counts that). Taichi's own runtime (its kernels) and the
     host's copies of the state during output are not counted."""
-    real = real_bytes(d["time"]["precision"])
+    prec = d["time"]["precision"]
     N, C = dem_capacities(n_beads, cells)
     fluid, intruder = "fluid" in d, "intruder" in d
-    parts = {"DEM": field_bytes(dem_fields(N, C, d["contact"]["slots"], NEIGHBOURS, fluid, intruder), real)}
+    parts = {"DEM": field_bytes(dem_fields(N, C, d["contact"]["slots"], NEIGHBOURS, fluid, intruder), prec)}
     if intruder:
-        parts["intruder"] = field_bytes(intruder_fields(), real)
+        parts["intruder"] = field_bytes(intruder_fields(), prec)
     if fluid:
         f = d["fluid"]
         from ..coupling.layout import exchange_fields, ib_fields  # (only a scene with gas)
         from ..physics.fluid.layout import gas_bytes
-        parts["gas"] = gas_bytes(f["cells"], f["solver"], d["domain"]["periodic"], intruder, real)
-        parts["exchange"] = field_bytes(exchange_fields(N, f["cells"]), real)
+        parts["gas"] = gas_bytes(f["cells"], f["solver"], d["domain"]["periodic"], intruder, prec)
+        parts["exchange"] = field_bytes(exchange_fields(N, f["cells"]), prec)
         if intruder and n_markers is not None:
-            parts["immersed boundary"] = field_bytes(ib_fields(n_markers), real)
+            parts["immersed boundary"] = field_bytes(ib_fields(n_markers), prec)
     return parts
 
 

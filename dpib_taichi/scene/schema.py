@@ -203,7 +203,10 @@ SCHEMA: dict[str, Any] = {
         "dem_steps_per_collision": Key("int", 20, None, "DEM steps per collision time t_c (>= 8)"),
         "dem_dt": Key("float", None, positive, "explicit DEM step, s (default: t_c / dem_steps_per_collision)"),
         "flow_dt_max": Key("float", None, positive, "largest flow step, s"),
-        "precision": Key("choice", "f64", None, "floating-point precision", ("f64", "f32")),
+        "precision": Key("choice", "f64", None,
+                          "floating-point precision: f64, f32, or mixed (f64 arithmetic, positions, masses, "
+                          "sums, gas and pressure; f32 bead velocities, forces, spring histories and "
+                          "exchange fields)", ("f64", "f32", "mixed")),
         "reorder_steps": Key("int", 100, non_negative, "re-sort beads by cell every this many steps (0: never)"),
         "max_energy_rise": Key("float", 0.05, positive,
                                "run-time guard: largest rise of the total mechanical energy without a source "

@@ -284,12 +284,12 @@ def test_memory_estimate_equals_what_the_model_allocates():
     """The estimate of `dpib check` (scene.derived["memory_bytes"]) equals the bytes of every
     Taichi field and ndarray reachable from the built Model, exactly: a DEM scene, and one with
     gas and an intruder (grid, pressure solver with its multigrid levels, exchange, immersed
-    boundary). Both use the same field tables (physics/layout.py)."""
+    boundary), each under time.precision f64 and mixed (its "low" fields f32). Both use the same
+    field tables (physics/layout.py)."""
     import taichi as ti
 
     from dpib_taichi import backend, model
     from dpib_taichi.scene.load import load_scene
-    backend.init("cpu", "f64")
     gas = SCENE.replace("size = [0.004, 0.004, 0.008]", "size = [0.012, 0.012, 0.016]") + """
 [fluid]
 density = 1.2
@@ -300,8 +300,10 @@ diameter = 0.005
 density = 7800.0
 position = [0.006, 0.006, 0.012]
 """
-    for text in (SCENE, gas):
-        sc = load_scene(text=text, place=False)
+    sizes = {}
+    for precision, text in ((p, t) for p in ("f64", "mixed") for t in (SCENE, gas)):
+        backend.init("cpu", precision)
+        sc = load_scene(text=text, place=False, overrides=[f"time.precision={precision}"])
         m = model.build(sc)
         seen, total, stack = set(), 0, [m]
         while stack:
@@ -317,4 +319,7 @@ position = [0.006, 0.006, 0.012]
                 stack.extend(o.values())
             elif type(o).__module__.startswith("dpib_taichi"):
                 stack.extend(vars(o).values())
-        assert total == sc.derived["memory_bytes"], (text[-60:], total, sc.derived["memory_bytes"])
+        assert total == sc.derived["memory_bytes"], (precision, text[-60:], total, sc.derived["memory_bytes"])
+        sizes[precision, text] = total
+    assert all(sizes["mixed", t] < sizes["f64", t] for t in (SCENE, gas))
+    backend.init("cpu", "f64")

@@ -64,7 +64,7 @@ CASES = [
     ("slots_out_of_range", edited(("contact.slots", 2)), [],
      ["contact.slots = 2: must be in [4, 31]"]),
     ("bad_choice", edited(("time.precision", "f16")), [],
-     ["time.precision = 'f16': must be one of 'f64', 'f32'"]),
+     ["time.precision = 'f16': must be one of 'f64', 'f32', 'mixed'"]),
     ("box_smaller_than_bead", edited(("domain.size", [3e-4, 0.004, 0.004])), [],
      ["domain.size = [0.0003, 0.004, 0.004]: smaller than a bead", "x = 0.0003 m", "0.0005 m"]),
     ("box_cannot_hold_count", edited(("particles.positions", None), ("particles.velocities", None),

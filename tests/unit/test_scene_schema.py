@@ -350,7 +350,7 @@ def test_overrides_apply_and_are_validated():
     probs = problems_of(scene_text(), overrides=["contact.k_m=1", "time.precision=f16"])
     assert len(probs) == 2
     assert any("contact.k_m: unknown key (did you mean 'k_n'" in p for p in probs)
-    assert any(p.startswith("time.precision = 'f16': must be one of 'f64', 'f32'") for p in probs)
+    assert any(p.startswith("time.precision = 'f16': must be one of 'f64', 'f32', 'mixed'") for p in probs)
 
 
 @pytest.mark.parametrize("path", SCENES, ids=os.path.basename)

@@ -104,8 +104,8 @@ class Forces:
         eta_n0, eta_t0 = damping_coefficients(c_n, c_t, k_n, k_t, 1.0)  # per sqrt(kg)
         weta_n0, weta_t0 = damping_coefficients(wc_n, wc_t, wk_n, wk_t, 1.0)
         for i in range(self.n[None]):  # pass 1
-            xi, vi, wi = self.x[i], self.v[i], self.w[i]
-            vpi, wpi = self.vp[i], self.wp[i]
+            xi, vi, wi = self.x[i], ti.cast(self.v[i], float), ti.cast(self.w[i], float)
+            vpi, wpi = ti.cast(self.vp[i], float), ti.cast(self.wp[i], float)
             ri, mi, p = self.radius[i], self.mass[i], self.pid[i]
             inv_mi = self.inv_mass[i]
             fi = mi * grav
@@ -114,7 +114,7 @@ class Forces:
             worst = 0.0
             e0, e1 = self.own_entries(i)
             for e in range(e0, e1):
-                d_old = self.pair_dt[e]
+                d_old = ti.cast(self.pair_dt[e], float)
                 held = d_old.dot(d_old) > 0.0
                 j = self.pair_j[e]
                 d = self.nearest_image(xi - self.x[j])
@@ -147,7 +147,7 @@ class Forces:
                     f_n, f_t, d_c, phi = spring_dashpot(
                         delta, nrm, v_half, v_rel, d_old, k_n, k_t, eta_n, eta_t, friction, dt)
                     if phi > 0.0:
-                        self.pair_dt[e] = d_c
+                        self.pair_dt[e] = ti.cast(d_c, self.pair_dt.dtype)
                         held = False
                         touching += 1
                         F = f_n * nrm + f_t
@@ -155,12 +155,13 @@ class Forces:
                         ti_ += (-ri * nrm).cross(f_t)
                         t_j = (rj * nrm).cross(-f_t)
                         r = self.rpos[e]  # (every packed entry has its place: rev holds them all)
-                        self.inbox[r] = ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]])
+                        self.inbox[r] = ti.cast(ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]]),
+                                                self.inbox.dtype)
                         self.inbox_stamp[r] = stamp
                         # a pair's overlap counts for both beads; the owner's pid is the smaller
                         worst = ti.max(worst, delta / (2.0 * ti.min(ri, rj)))
                 if held:  # the contact ended
-                    self.pair_dt[e] = ti.Vector([0.0, 0.0, 0.0])
+                    self.pair_dt[e] = ti.Vector.zero(self.pair_dt.dtype, 3)
             if touching > S:  # more own contacts than the slots that carry them across a build
                 ti.atomic_min(self.flags[F_OVERFLOW], p)
             # box walls: plane at 0 (normal +e) or at L (normal -e); most beads are far from all
@@ -188,17 +189,17 @@ class Forces:
                         f_n, f_t, d_w, phi = spring_dashpot(
                             delta, nrm, v_half, v_rel, d_old, wk_n, wk_t, weta_n, weta_t, wfriction, dt)
                         if phi > 0.0:
-                            self.wall_dt[i, wl] = d_w
+                            self.wall_dt[i, wl] = ti.cast(d_w, self.wall_dt.dtype)
                             wmask |= bit
                             fi += f_n * nrm + f_t
                             ti_ += (-ri * nrm).cross(f_t)
                             worst = ti.max(worst, delta / (2.0 * ri))
                     if (wall_held & bit) and not (wmask & bit):  # the contact ended
-                        self.wall_dt[i, wl] = ti.Vector([0.0, 0.0, 0.0])
+                        self.wall_dt[i, wl] = ti.Vector.zero(self.wall_dt.dtype, 3)
                 self.wall_mask[i] = wmask
             elif wall_held != 0:
                 for wl in range(6):
-                    self.wall_dt[i, wl] = ti.Vector([0.0, 0.0, 0.0])
+                    self.wall_dt[i, wl] = ti.Vector.zero(self.wall_dt.dtype, 3)
                 self.wall_mask[i] = 0
             if ti.static(self.has_body):
                 f_b, t_b, w_b = self._bead_intruder(i, p, xi, vi, wi, vpi, wpi, ri, inv_mi, skin, dt)
@@ -207,8 +208,8 @@ class Forces:
                 worst = ti.max(worst, w_b)
             if ti.static(self.has_ext):
                 fi += self.f_ext[i]
-            self.f[i] = fi
-            self.t[i] = ti_
+            self.f[i] = ti.cast(fi, self.f.dtype)
+            self.t[i] = ti.cast(ti_, self.t.dtype)
             if worst > self.max_overlap[None]:
                 ti.atomic_max(self.max_overlap[None], worst)
             if worst > limit:
@@ -216,19 +217,19 @@ class Forces:
         moving = kick != 0 and self.fixed[None] == 0
         half_margin = 0.5 * self.margin[None]
         for i in range(self.n[None]):  # pass 2: the partners' shares, in owner-pid order
-            fi = self.f[i]
-            ti_ = self.t[i]
+            fi = ti.cast(self.f[i], float)
+            ti_ = ti.cast(self.t[i], float)
             a0 = self.rev_start[i]
             for a in range(a0, ti.min(a0 + self.rev_n[i], P)):
                 if self.inbox_stamp[a] == stamp:
                     c = self.inbox[a]
                     fi += ti.Vector([c[0], c[1], c[2]])
                     ti_ += ti.Vector([c[3], c[4], c[5]])
-            self.f[i] = fi
-            self.t[i] = ti_
+            self.f[i] = ti.cast(fi, self.f.dtype)
+            self.t[i] = ti.cast(ti_, self.t.dtype)
             if moving:
-                self.v[i] += 0.5 * dt * fi * self.inv_mass[i]
-                self.w[i] += 0.5 * dt * ti_ * self.inv_inertia[i]
+                self.v[i] = ti.cast(self.v[i] + 0.5 * dt * fi * self.inv_mass[i], self.v.dtype)
+                self.w[i] = ti.cast(self.w[i] + 0.5 * dt * ti_ * self.inv_inertia[i], self.w.dtype)
                 if kick == 2:  # the next step's first half kick and drift (advance())
                     self._kick_drift_bead(i, dt, half_margin)
 
@@ -260,7 +261,7 @@ class Forces:
                                                 self.law[2, 1], inv_mi + B.inv_mass[None])
             v_half = vi - B.v[None] + nrm.cross(ri * wi + RI * B.w[None])
             v_rel = vpi - B.vp[None] + nrm.cross(ri * wpi + RI * B.wp[None])
-            f_n, f_t, d_i, phi = spring_dashpot(delta, nrm, v_half, v_rel, self.int_dt[i],
+            f_n, f_t, d_i, phi = spring_dashpot(delta, nrm, v_half, v_rel, ti.cast(self.int_dt[i], float),
                                                 self.law[2, 0], self.law[2, 1], eta_n, eta_t,
                                                 self.law[2, 4], dt)
             if phi > 0.0:
@@ -272,7 +273,7 @@ class Forces:
                 self.c_f[i] = -F
                 self.c_t[i] = (RI * nrm).cross(-f_t)
                 worst = delta / (2.0 * ti.min(ri, RI))
-        self.int_dt[i] = d_new
+        self.int_dt[i] = ti.cast(d_new, self.int_dt.dtype)
         self.c_on[i] = on
         return f_b, t_b, worst
 

@@ -111,7 +111,7 @@ class Guards:
         ny = ti.max(1, ti.cast((box[1] - 2.0 * s) / s, ti.i32))
         self.x[i] = ti.Vector([s + (k % nx) * s, s + ((k // nx) % ny) * s,
                                box[2] + s * (1 + k // (nx * ny))])
-        z = ti.Vector([0.0, 0.0, 0.0])
+        z = ti.Vector.zero(self.v.dtype, 3)  # (the "low" role: v, w, vp, wp, f, t, the histories)
         self.v[i] = z
         self.w[i] = z
         self.vp[i] = z
@@ -223,7 +223,8 @@ class Guards:
         k_n, k_t = self.law[0, 0], self.law[0, 1]
         wk_n, wk_t = self.law[1, 0], self.law[1, 1]
         for i in range(self.n[None]):
-            xi, vi, wi, mi, ri = self.x[i], self.v[i], self.w[i], self.mass[i], self.radius[i]
+            xi, mi, ri = self.x[i], self.mass[i], self.radius[i]
+            vi, wi = ti.cast(self.v[i], float), ti.cast(self.w[i], float)
             self.sums[0] += 0.5 * mi * vi.dot(vi)
             self.sums[1] += 0.5 * 0.4 * mi * ri * ri * wi.dot(wi)
             self.sums[2] += -mi * grav.dot(xi)
@@ -240,7 +241,7 @@ class Guards:
                 if dist2 < rsum * rsum:
                     delta = rsum - ti.sqrt(dist2)
                     e += 0.5 * k_n * delta * delta  # the owner's pair (half lists)
-                dt_ = self.pair_dt[a]
+                dt_ = ti.cast(self.pair_dt[a], float)
                 e += 0.5 * k_t * dt_.dot(dt_)  # the owner holds the pair's history
             for wl in range(6):
                 if self.wall_on[wl] and ri > 0.0:  # (not a bead taken out: park_escaped)
@@ -248,7 +249,7 @@ class Guards:
                     dist = ti.select(wl % 2 == 0, xi[axis], box[axis] - xi[axis])
                     delta = ri - dist
                     if delta > 0.0:
-                        dw = self.wall_dt[i, wl]
+                        dw = ti.cast(self.wall_dt[i, wl], float)
                         e += 0.5 * wk_n * delta * delta + 0.5 * wk_t * dw.dot(dw)
             self.sums[3] += e
 

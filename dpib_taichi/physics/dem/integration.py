@@ -65,8 +65,8 @@ class Integration:
     def predict_static(self):
         """vp = v, wp = w: the prediction at the initial instant (and for fixed beds)."""
         for i in range(self.n[None]):
-            self.vp[i] = self.v[i]
-            self.wp[i] = self.w[i]
+            self.vp[i] = ti.cast(self.v[i], self.vp.dtype)
+            self.wp[i] = ti.cast(self.w[i], self.wp.dtype)
 
     def prime(self, dt: float):
         """Bin and evaluate forces at the initial state (before the first step).
@@ -107,8 +107,8 @@ class Integration:
         """
         dv = 0.5 * dt * self.f[i] * self.inv_mass[i]
         dw = 0.5 * dt * self.t[i] * self.inv_inertia[i]
-        self.v[i] += dv
-        self.w[i] += dw
+        self.v[i] = ti.cast(self.v[i] + dv, self.v.dtype)  # (the stored velocity drifts x)
+        self.w[i] = ti.cast(self.w[i] + dw, self.w.dtype)
         xn = self.x[i] + dt * self.v[i]
         if ti.static(self.has_periodic):
             box = self.box[None]
@@ -122,8 +122,8 @@ class Integration:
                     if xn[a] >= box[a]:
                         xn[a] -= box[a]
         self.x[i] = xn
-        self.vp[i] = self.v[i] + dv
-        self.wp[i] = self.w[i] + dw
+        self.vp[i] = ti.cast(self.v[i] + dv, self.vp.dtype)
+        self.wp[i] = ti.cast(self.w[i] + dw, self.wp.dtype)
         move = self.nearest_image(self.x[i] - self.x_ref[i])
         vp2 = self.vp[i].dot(self.vp[i])
         allowed = half_margin * (1.0 - 1e-6)  # strictly inside: no tie decides a contact

@@ -5,6 +5,12 @@ from the same sizes the DEM allocates.
 
 N: bead capacity; S: contact-history slots per bead; NB: neighbour-list entries per bead;
 C: binning-cell capacity; P = N * PAIRS_PER_BEAD: the pair store.
+
+Roles (physics/layout.py): "low" (f32 under time.precision = "mixed") are v, w, vp, wp, f, t,
+f_ext, the inbox of partner forces, the pair coefficient pair_sm and the spring histories hist_dt, pair_dt, wall_dt, int_dt;
+"real" the rest: x, radius, mass, inv_mass, inv_inertia, x_ref, the reorder scratch, the pair
+store's sqrt(m_eff), the laws, the intruder's contact sums c_f, c_t and blk_* and the guards'
+sums.
 """
 from __future__ import annotations
 
@@ -18,11 +24,11 @@ def state_fields(N: int, ext_force: bool) -> list:
     partner, next to each other); inv_mass, pid, f, t, mass, inv_inertia, f_ext (with gas
     forces); n; the reorder scratch tmp_v, tmp_s, tmp_i, perm."""
     r = [Field("x", "real", (N,), 3, "xr"), Field("radius", "real", (N,), 0, "xr")]
-    r += [Field(k, "real", (N,), 3, "vw") for k in ("v", "w", "vp", "wp")]
-    r += [Field("inv_mass", "real", (N,)), Field("pid", "i32", (N,)), Field("f", "real", (N,), 3),
-          Field("t", "real", (N,), 3), Field("mass", "real", (N,)), Field("inv_inertia", "real", (N,))]
+    r += [Field(k, "low", (N,), 3, "vw") for k in ("v", "w", "vp", "wp")]
+    r += [Field("inv_mass", "real", (N,)), Field("pid", "i32", (N,)), Field("f", "low", (N,), 3),
+          Field("t", "low", (N,), 3), Field("mass", "real", (N,)), Field("inv_inertia", "real", (N,))]
     if ext_force:
-        r.append(Field("f_ext", "real", (N,), 3))
+        r.append(Field("f_ext", "low", (N,), 3))
     r += [Field("n", "i32", ()), Field("tmp_v", "real", (N,), 3), Field("tmp_s", "real", (N,)),
           Field("tmp_i", "i32", (N,)), Field("perm", "i32", (N,))]
     return r
@@ -42,12 +48,12 @@ def list_fields(N: int, S: int, NB: int, scan=SCAN_BLOCKS_CPU) -> list:
     and torques on partners (inbox, inbox_stamp, stamp), x_ref (positions at the last build),
     rebuild and margin."""
     P = N * PAIRS_PER_BEAD
-    return [Field("hist_n", "i32", (N,)), Field("hist_pid", "i32", (N, S)), Field("hist_dt", "real", (N, S), 3),
+    return [Field("hist_n", "i32", (N,)), Field("hist_pid", "i32", (N, S)), Field("hist_dt", "low", (N, S), 3),
             Field("nbr_n", "i32", (N,)), Field("nbr", "i32", (N, NB)), Field("own_start", "i32", (N + 1,)),
             Field("pair_j", "i32", (P,)), Field("pair_owner", "i32", (P,)), Field("rpos", "i32", (P,)),
-            Field("pair_dt", "real", (P,), 3), Field("pair_sm", "real", (P,)), Field("rev_n", "i32", (N,)),
+            Field("pair_dt", "low", (P,), 3), Field("pair_sm", "low", (P,)), Field("rev_n", "i32", (N,)),
             Field("rev_fill", "i32", (N,)), Field("rev_start", "i32", (N + 1,)),
-            Field("rev", "i32", (P,)), Field("inbox", "real", (P,), 6), Field("inbox_stamp", "i32", (P,)),
+            Field("rev", "i32", (P,)), Field("inbox", "low", (P,), 6), Field("inbox_stamp", "i32", (P,)),
             Field("stamp", "i32", ()), Field("x_ref", "real", (N,), 3), Field("rebuild", "i32", ()),
             Field("margin", "real", ())] + scan_fields("bead_block", N, scan)
 
@@ -58,10 +64,10 @@ def force_fields(N: int, body: bool, reduce=REDUCE_BLOCKS_CPU) -> list:
     bead history int_dt, c_on, the per-bead force and torque c_f, c_t, their block sums blk_f0,
     blk_t0, blk_f1, ... (reduce: the block sizes of each level), the intruder-wall history
     int_wall_dt and int_overlap."""
-    r = [Field("wall_dt", "real", (N, 6), 3), Field("wall_mask", "i32", (N,)), Field("gravity", "real", (), 3),
+    r = [Field("wall_dt", "low", (N, 6), 3), Field("wall_mask", "i32", (N,)), Field("gravity", "real", (), 3),
          Field("wall_on", "i32", (6,)), Field("law", "real", (4, 5)), Field("skin", "real", ())]
     if body:
-        r += [Field("int_dt", "real", (N,), 3), Field("c_on", "i32", (N,)), Field("c_f", "real", (N,), 3),
+        r += [Field("int_dt", "low", (N,), 3), Field("c_on", "i32", (N,)), Field("c_f", "real", (N,), 3),
               Field("c_t", "real", (N,), 3), Field("int_wall_dt", "real", (6,), 3), Field("int_overlap", "real", ())]
         for lev, nb in enumerate(level_sizes(N, reduce)):
             r += [Field(f"blk_f{lev}", "real", (nb,), 3), Field(f"blk_t{lev}", "real", (nb,), 3)]

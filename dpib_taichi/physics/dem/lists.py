@@ -157,8 +157,8 @@ class NeighbourLists:
                             d_old = self.hist_dt[p, u]
                     self.pair_j[e] = j
                     self.pair_owner[e] = i
-                    self.pair_dt[e] = d_old
-                    self.pair_sm[e] = ti.rsqrt(self.inv_mass[i] + self.inv_mass[j])
+                    self.pair_dt[e] = ti.cast(d_old, self.pair_dt.dtype)
+                    self.pair_sm[e] = ti.cast(ti.rsqrt(self.inv_mass[i] + self.inv_mass[j]), self.pair_sm.dtype)
                     ti.atomic_add(self.rev_n[j], 1)
         self._exclusive_scan(self.rev_n, self.rev_start, self.bead_block, n)
         for i in range(n):
@@ -224,7 +224,7 @@ class NeighbourLists:
             # slots are a function of the history alone
             for u in range(h, self.hist_n[p]):
                 self.hist_pid[p, u] = -1
-                self.hist_dt[p, u] = ti.Vector([0.0, 0.0, 0.0])
+                self.hist_dt[p, u] = ti.Vector.zero(self.hist_dt.dtype, 3)
             self.hist_n[p] = h
 
     def adapt_margin(self):

@@ -26,7 +26,7 @@ inv_inertia, pid, wall_dt, wall_mask (and f_ext, int_dt), rebuild.
 import numpy as np
 import taichi as ti
 
-from ..layout import allocate
+from ..layout import allocate, put
 from . import layout
 
 
@@ -48,18 +48,18 @@ class BeadState:
         self.n[None] = n
         pad = self.capacity - n
         z3 = np.zeros((pad, 3))
-        self.x.from_numpy(np.concatenate([position, z3]))
-        self.v.from_numpy(np.concatenate([velocity, z3]))
-        self.w.from_numpy(np.concatenate([angular_velocity, z3]))
+        put(self.x, np.concatenate([position, z3]))
+        put(self.v, np.concatenate([velocity, z3]))
+        put(self.w, np.concatenate([angular_velocity, z3]))
         r = np.concatenate([radius, np.ones(pad)])
         m = np.concatenate([mass, np.ones(pad)])
-        self.radius.from_numpy(r)
-        self.mass.from_numpy(m)
+        put(self.radius, r)
+        put(self.mass, m)
         taken = m <= 0.0  # beads taken out of the run (park_escaped): no inertia, no response
         with np.errstate(divide="ignore"):
-            self.inv_mass.from_numpy(np.where(taken, 0.0, 1.0 / m))
-            self.inv_inertia.from_numpy(np.where(taken, 0.0, 1.0 / (0.4 * m * r * r)))
-        self.pid.from_numpy(np.concatenate([pid, np.arange(n, self.capacity)]).astype(np.int32))
+            put(self.inv_mass, np.where(taken, 0.0, 1.0 / m))
+            put(self.inv_inertia, np.where(taken, 0.0, 1.0 / (0.4 * m * r * r)))
+        put(self.pid, np.concatenate([pid, np.arange(n, self.capacity)]).astype(np.int32))
         self.f.fill(0)
         self.t.fill(0)
         self.hist_n.fill(0)
@@ -128,28 +128,28 @@ class BeadState:
             shape = (pad,) + a.shape[1:]
             return np.concatenate([a, np.full(shape, fill, dtype=a.dtype)])
 
-        self.f.from_numpy(padded(st["f"]))
-        self.t.from_numpy(padded(st["t"]))
-        self.hist_n.from_numpy(padded(st["hist_n"]))
+        put(self.f, padded(st["f"]))
+        put(self.t, padded(st["t"]))
+        put(self.hist_n, padded(st["hist_n"]))
         S = st["hist_pid"].shape[1]
         if S != self.slots:
             raise ValueError(f"checkpoint has {S} history slots, this model {self.slots}")
-        self.hist_pid.from_numpy(padded(np.asarray(st["hist_pid"], dtype=np.int32), -1))
-        self.hist_dt.from_numpy(padded(st["hist_dt"]))
+        put(self.hist_pid, padded(np.asarray(st["hist_pid"], dtype=np.int32), -1))
+        put(self.hist_dt, padded(st["hist_dt"]))
         pid = np.asarray(st["pid"])
         wall_dt = st["wall_dt"][pid]  # by pid in the checkpoint, by memory index here
-        self.wall_dt.from_numpy(padded(wall_dt))
+        put(self.wall_dt, padded(wall_dt))
         held = np.any(wall_dt != 0.0, axis=2)  # (n, 6): which walls hold history
-        self.wall_mask.from_numpy(padded((held * (1 << np.arange(6))).sum(axis=1).astype(np.int32)))
-        self.vp.from_numpy(padded(st["vp"]))
-        self.wp.from_numpy(padded(st["wp"]))
+        put(self.wall_mask, padded((held * (1 << np.arange(6))).sum(axis=1).astype(np.int32)))
+        put(self.vp, padded(st["vp"]))
+        put(self.wp, padded(st["wp"]))
         self.max_overlap[None] = float(st["max_overlap"])
         self.n_escaped[None] = int(st["n_escaped"])
         if self.has_ext:
-            self.f_ext.from_numpy(padded(st["f_ext"]))
+            put(self.f_ext, padded(st["f_ext"]))
         if self.body is not None:
-            self.int_dt.from_numpy(padded(st["int_dt"][pid]))
-            self.int_wall_dt.from_numpy(st["int_wall_dt"])
+            put(self.int_dt, padded(st["int_dt"][pid]))
+            put(self.int_wall_dt, st["int_wall_dt"])
             self.int_overlap[None] = float(st["int_overlap"])
             self.body.restore({k[len("intruder_"):]: v for k, v in st.items() if k.startswith("intruder_")})
 
@@ -169,7 +169,7 @@ class BeadState:
         for k in range(n):
             tmp[k] = a[self.perm[k]]
         for k in range(n):
-            a[k] = tmp[k]
+            a[k] = ti.cast(tmp[k], a.dtype)
 
     @ti.kernel
     def permute(self):
@@ -191,7 +191,7 @@ class BeadState:
             for k in range(n):
                 self.tmp_v[k] = self.wall_dt[self.perm[k], wl]
             for k in range(n):
-                self.wall_dt[k, wl] = self.tmp_v[k]
+                self.wall_dt[k, wl] = ti.cast(self.tmp_v[k], self.wall_dt.dtype)
         if ti.static(self.has_ext):
             self._permute(self.f_ext, self.tmp_v, n)
         if ti.static(self.has_body):

@@ -102,9 +102,10 @@ def flow_fields(cells) -> list:
     return r
 
 
-def gas_bytes(cells, method: str, periodic, ib: bool, real: int, cpu: bool = True) -> int:
-    """Bytes of a scene's gas: the Grid, the FlowSolver and its PressureSolver."""
+def gas_bytes(cells, method: str, periodic, ib: bool, precision: str, cpu: bool = True) -> int:
+    """Bytes of a scene's gas under ``precision`` (time.precision): the Grid, the FlowSolver
+    and its PressureSolver."""
     per = [1 if "xyz"[a] in periodic else 0 for a in range(3)]
     serial_below = SERIAL_BELOW if cpu else SERIAL_BELOW_GPU
     table = grid_fields(cells, ib) + flow_fields(cells) + pressure_fields(cells, method, per, serial_below, cpu)
-    return field_bytes(table, real)
+    return field_bytes(table, precision)
