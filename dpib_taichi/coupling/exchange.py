@@ -197,7 +197,7 @@ class Exchange:
         idx = [i0, i1]
         wt = [1.0 - t, t]
         for a, b, c in ti.static(ti.ndrange(2, 2, 2)):
-            fld[idx[a][0], idx[b][1], idx[c][2]] += wt[a][0] * wt[b][1] * wt[c][2] * q
+            fld[idx[a][0], idx[b][1], idx[c][2]] += ti.cast(wt[a][0] * wt[b][1] * wt[c][2] * q, fld.dtype)
 
     @ti.func
     def _face_gradp(self, i, j, k, axis: ti.template()):
@@ -257,45 +257,45 @@ class Exchange:
     @ti.func
     def _interpolate_bead(self, a):
         x = self.dem.x[a]
-        self.u_p[a] = ti.Vector([self._gather(self.grid.u, x, 0),
-                                 self._gather(self.grid.v, x, 1),
-                                 self._gather(self.grid.w, x, 2)])
-        self.eps_p[a] = self._gather(self.grid.eps, x, CELLS)
-        self.gradp_p[a] = ti.Vector([self._gather_gradp(x, 0),
-                                     self._gather_gradp(x, 1),
-                                     self._gather_gradp(x, 2)])
+        self.u_p[a] = ti.cast(ti.Vector([self._gather(self.grid.u, x, 0),
+                                         self._gather(self.grid.v, x, 1),
+                                         self._gather(self.grid.w, x, 2)]), self.u_p.dtype)
+        self.eps_p[a] = ti.cast(self._gather(self.grid.eps, x, CELLS), self.eps_p.dtype)
+        self.gradp_p[a] = ti.cast(ti.Vector([self._gather_gradp(x, 0),
+                                             self._gather_gradp(x, 1),
+                                             self._gather_gradp(x, 2)]), self.gradp_p.dtype)
 
     @ti.func
     def _set_forces(self, a, r, fd):
         """f_drag = fd, f_press = F_p = -V_a (grad p)_a, f_ext = their sum, for bead a of radius r."""
         fp = -(4.0 / 3.0 * math.pi) * r * r * r * self.gradp_p[a]
-        self.f_drag[a] = fd
-        self.f_press[a] = fp
-        self.dem.f_ext[a] = fd + fp
+        self.f_drag[a] = ti.cast(fd, self.f_drag.dtype)
+        self.f_press[a] = ti.cast(fp, self.f_press.dtype)
+        self.dem.f_ext[a] = ti.cast(fd + fp, self.dem.f_ext.dtype)
 
     @ti.func
     def _drag_bead(self, a, rho, mu):
         r = self.dem.radius[a]
-        slip = self.u_p[a] - self.dem.v[a]
+        slip = ti.cast(self.u_p[a], float) - self.dem.v[a]  # (in f64 under mixed)
         beta = drag_coefficient(r, rho, mu, self.eps_p[a], slip.norm())
-        self.beta_p[a] = beta
+        self.beta_p[a] = ti.cast(beta, self.beta_p.dtype)
         self._set_forces(a, r, beta * slip)
 
     @ti.func
     def _drag_frozen_bead(self, a):
-        self._set_forces(a, self.dem.radius[a], self.beta_p[a] * (self.u_p[a] - self.dem.v[a]))
+        self._set_forces(a, self.dem.radius[a], self.beta_p[a] * (ti.cast(self.u_p[a], float) - self.dem.v[a]))
 
     @ti.func
     def _zero_faces(self):
         for I in ti.grouped(self.grid.beta_x):
-            self.grid.beta_x[I] = 0.0
-            self.grid.bv_x[I] = 0.0
+            self.grid.beta_x[I] = ti.cast(0.0, self.grid.beta_x.dtype)
+            self.grid.bv_x[I] = ti.cast(0.0, self.grid.bv_x.dtype)
         for I in ti.grouped(self.grid.beta_y):
-            self.grid.beta_y[I] = 0.0
-            self.grid.bv_y[I] = 0.0
+            self.grid.beta_y[I] = ti.cast(0.0, self.grid.beta_y.dtype)
+            self.grid.bv_y[I] = ti.cast(0.0, self.grid.bv_y.dtype)
         for I in ti.grouped(self.grid.beta_z):
-            self.grid.beta_z[I] = 0.0
-            self.grid.bv_z[I] = 0.0
+            self.grid.beta_z[I] = ti.cast(0.0, self.grid.beta_z.dtype)
+            self.grid.bv_z[I] = ti.cast(0.0, self.grid.bv_z.dtype)
 
     @ti.func
     def _spread_bead(self, a):

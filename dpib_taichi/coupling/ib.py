@@ -397,7 +397,7 @@ class IBCoupler:
         """fld_f += q W_f(X) on the face grid normal to c (float atomics)."""
         idx, w = self._stencil(X, c)
         for a, b, e in ti.ndrange(3, 3, 3):
-            fld[idx[0, a], idx[1, b], idx[2, e]] += w[0, a] * w[1, b] * w[2, e] * q
+            fld[idx[0, a], idx[1, b], idx[2, e]] += ti.cast(w[0, a] * w[1, b] * w[2, e] * q, fld.dtype)
 
     # ------------------------------------------------------------ kernels
     @ti.kernel
@@ -406,11 +406,11 @@ class IBCoupler:
         for l in self.F_l:
             self.F_l[l] = ti.Vector([0.0, 0.0, 0.0])
         for I in ti.grouped(self.grid.f_ib_x):
-            self.grid.f_ib_x[I] = 0.0
+            self.grid.f_ib_x[I] = ti.cast(0.0, self.grid.f_ib_x.dtype)
         for I in ti.grouped(self.grid.f_ib_y):
-            self.grid.f_ib_y[I] = 0.0
+            self.grid.f_ib_y[I] = ti.cast(0.0, self.grid.f_ib_y.dtype)
         for I in ti.grouped(self.grid.f_ib_z):
-            self.grid.f_ib_z[I] = 0.0
+            self.grid.f_ib_z[I] = ti.cast(0.0, self.grid.f_ib_z.dtype)
 
     @ti.kernel
     def _interpolate(self, u: ti.template(), v: ti.template(), w: ti.template()):
@@ -446,11 +446,11 @@ class IBCoupler:
         Reads body.x, r_l, F_l; writes grid.f_ib_x/y/z."""
         g = self.grid
         for I in ti.grouped(g.f_ib_x):
-            g.f_ib_x[I] = 0.0
+            g.f_ib_x[I] = ti.cast(0.0, g.f_ib_x.dtype)
         for I in ti.grouped(g.f_ib_y):
-            g.f_ib_y[I] = 0.0
+            g.f_ib_y[I] = ti.cast(0.0, g.f_ib_y.dtype)
         for I in ti.grouped(g.f_ib_z):
-            g.f_ib_z[I] = 0.0
+            g.f_ib_z[I] = ti.cast(0.0, g.f_ib_z.dtype)
         for l in self.r_l:
             X = self.body.x[None] + self.r_l[l]
             q = self.F_l[l] * ti.static(self.dV / self.cell_volume)

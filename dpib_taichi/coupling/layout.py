@@ -10,10 +10,11 @@ def exchange_fields(N: int, cells) -> list:
     """exchange.py, per bead (N: the DEM's capacity): u_p (gas velocity at the bead), gradp_p
     (pressure gradient there), eps_p (voidage there), beta_p (beta_a, kg/s), f_drag, f_press (the
     bead's drag and pressure forces); per cell solid (unclamped 1 - eps); n_clamped (cells at
-    eps_min), rho_g, mu_g, eps_min."""
+    eps_min), rho_g, mu_g, eps_min. The per-bead fields are "low" (physics/layout.py: f32 under
+    time.precision = "mixed"), solid (a sum of bead volumes) "real"."""
     shape = tuple(int(c) for c in cells)
-    return [Field("u_p", "real", (N,), 3), Field("gradp_p", "real", (N,), 3), Field("eps_p", "real", (N,)),
-            Field("beta_p", "real", (N,)), Field("f_drag", "real", (N,), 3), Field("f_press", "real", (N,), 3),
+    return [Field("u_p", "low", (N,), 3), Field("gradp_p", "low", (N,), 3), Field("eps_p", "low", (N,)),
+            Field("beta_p", "low", (N,)), Field("f_drag", "low", (N,), 3), Field("f_press", "low", (N,), 3),
             Field("solid", "real", shape), Field("n_clamped", "i32", ()), Field("rho_g", "real", ()),
             Field("mu_g", "real", ()), Field("eps_min", "real", ())]
 

@@ -21,13 +21,17 @@ def face_shapes(cells) -> tuple:
 
 def grid_fields(cells, ib: bool) -> list:
     """grid.py: eps, eps_old, eps_u (the eps_old of the step that made u), p, div per cell; u, v,
-    w, u_star, v_star, w_star, beta_x/y/z, bv_x/y/z on faces, and with an intruder f_ib_x/y/z."""
+    w, u_star, v_star, w_star, beta_x/y/z, bv_x/y/z on faces, and with an intruder f_ib_x/y/z.
+    The exchange's beta_*, bv_* and f_ib_* are "low" (physics/layout.py: f32 under time.precision
+    = "mixed"); the gas's velocities, voidage and pressure "real"."""
     shape = tuple(int(c) for c in cells)
     fx, fy, fz = face_shapes(shape)
     r = [Field(k, "real", shape) for k in ("eps", "eps_old", "eps_u", "p", "div")]
-    for names in (("u", "v", "w"), ("u_star", "v_star", "w_star"), ("beta_x", "beta_y", "beta_z"),
-                  ("bv_x", "bv_y", "bv_z")) + ((("f_ib_x", "f_ib_y", "f_ib_z"),) if ib else ()):
+    for names in (("u", "v", "w"), ("u_star", "v_star", "w_star")):
         r += [Field(k, "real", s) for k, s in zip(names, (fx, fy, fz))]
+    for names in (("beta_x", "beta_y", "beta_z"), ("bv_x", "bv_y", "bv_z")) + ((("f_ib_x", "f_ib_y", "f_ib_z"),)
+                                                                                if ib else ()):
+        r += [Field(k, "low", s) for k, s in zip(names, (fx, fy, fz))]
     return r
 
 
