@@ -3,8 +3,8 @@ and the refusal of a run whose output cannot fit.
 
 Estimate (bytes), from the scene's schedules (scene.derived) and its sizes:
 
-    run file  = snapshots * ((10 n + 5 c_gas) r + H)      (position, velocity, angular velocity,
-                                                           radius per bead; voidage, pressure and
+    run file  = snapshots * ((4 n + 5 c_gas) r + 6 n l + H)  (position, radius, velocity, angular
+                                                           velocity per bead; voidage, pressure and
                                                            the 3 velocity components per gas cell;
                                                            H = SNAPSHOT_HEADERS, the HDF5 object
                                                            headers of a snapshot's groups and
@@ -15,8 +15,8 @@ Estimate (bytes), from the scene's schedules (scene.derived) and its sizes:
               + FILE_HEADERS                              (root attributes: the scene and the derived
                                                            quantities; the object headers of the
                                                            series and checkpoint datasets)
-              + n (41 + 3 S + 3 g + 3 i) r + n (8 + 4 S)  (the checkpoint: x v w f t vp wp, wall_dt
-                                                           (6 walls), radius mass, hist_dt (S slots),
+              + n (5 r + (36 + 3 S + 3 g + 3 i) l)        (the checkpoint: x radius mass; v w f t vp wp,
+                + n (8 + 4 S)                              wall_dt (6 walls), hist_dt (S slots),
                                                            f_ext (g = 1 with gas), int_dt (i = 1 with
                                                            an intruder); pid, hist_n, hist_pid)
               + 6 c_gas r                                 (the checkpoint's gas fields)
@@ -24,7 +24,8 @@ Estimate (bytes), from the scene's schedules (scene.derived) and its sizes:
     frames    = frames * W H 3                            (PNG frames, at most their raw RGB size)
     video     = frames / 10                               (the MP4 of the frames)
 
-with n beads, c_gas gas cells, r the bytes of a real (8 for f64, 4 for f32), S the history
+with n beads, c_gas gas cells, r and l the bytes of a "real" and a "low" field
+(physics/layout.py: 8 and 8 for f64, 8 and 4 for mixed, 4 and 4 for f32), S the history
 slots, snapshots = floor(S_end / s_snap) + 1 + (1 when the end is off the schedule) and rows
 alike. The free space is statvfs's f_bavail * f_frsize (what an unprivileged process may use).
 """
@@ -50,7 +51,9 @@ def output_bytes(scene) -> dict:
     total = peak + frames (with the video)."""
     d, dd = scene.data, scene.derived
     n = int(dd["n_beads"])
-    r = 8 if d["time"]["precision"] == "f64" else 4
+    from ..physics.layout import role_bytes
+    sizes = role_bytes(d["time"]["precision"])
+    r, lo = sizes["real"], sizes["low"]
     S = int(d["contact"]["slots"])
     cells = 1
     if "fluid" in d:
@@ -63,8 +66,8 @@ def output_bytes(scene) -> dict:
     rows = _scheduled(end, int(dd["series_steps"]))
     g, i = int("fluid" in d), int("intruder" in d)
     rows = -(-rows // SERIES_CHUNK) * SERIES_CHUNK
-    run_file = (snaps * ((10 * n + 5 * cells) * r + SNAPSHOT_HEADERS) + rows * 48 * 8 + FILE_HEADERS
-                + n * (41 + 3 * S + 3 * g + 3 * i) * r + n * (8 + 4 * S) + 6 * cells * r)
+    run_file = (snaps * ((4 * n + 5 * cells) * r + 6 * n * lo + SNAPSHOT_HEADERS) + rows * 48 * 8 + FILE_HEADERS
+                + n * (5 * r + (36 + 3 * S + 3 * g + 3 * i) * lo) + n * (8 + 4 * S) + 6 * cells * r)
     frames = 0
     if "render" in d:
         from ..render.live import render_steps

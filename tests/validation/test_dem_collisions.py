@@ -118,7 +118,9 @@ def test_oblique_wall_impact_walton(ratio):
 
     Bead on the floor z- (normal +z), no spin, v_t/v_n = ratio, mu = 0.1,
     e_n = 0.97, e_t = 0.33. The contact-point tangential velocity is
-    u = v_x - R w_y; beta = -u_after / u_before. Also |F_t| <= mu |F_n| at every step.
+    u = v_x - R w_y; beta = -u_after / u_before. Also |F_t| <= mu |F_n| at every step, to the
+    round-off of the stored force (1e-12 relative; 4 ulp of f32 where f is f32: time.precision =
+    "mixed" stores the force the law gives in f64 rounded to f32).
     """
     mu, e_n, e_t = 0.1, 0.97, 0.33
     sc = pair_scene(e_n, 50, wall=True, v_t_over_v_n=ratio, mu=mu, e_t=e_t)
@@ -135,7 +137,9 @@ def test_oblique_wall_impact_walton(ratio):
     in_contact = (R - x[:, 0, 2]) > 0
     f_t = np.linalg.norm(f[in_contact][:, 0, :2], axis=1)
     f_n = np.abs(f[in_contact][:, 0, 2])
-    assert np.all(f_t <= mu * f_n * (1 + 1e-12) + 1e-300)
+    rel = max(1e-12, 4 * float(np.finfo(f.dtype).eps))
+    print(f"  max |F_t| / (mu |F_n|) - 1 = {np.max(f_t / (mu * f_n)) - 1:.3g} (bound {rel:.3g})")
+    assert np.all(f_t <= mu * f_n * (1 + rel) + 1e-300)
 
 
 def test_sliding_bead_ends_rolling_at_five_sevenths():

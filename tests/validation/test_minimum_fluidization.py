@@ -74,7 +74,10 @@ def test_minimum_fluidization_ramp(tmp_path):
     data["domain"].pop("walls", None)  # the default: the floor only, once x and y wrap
     data["fluid"]["cells"] = CELLS_UMF
     data["fluid"]["inflow_velocity"] = [[0.0, U_PREP], [0.1, U_PREP], [0.3, 0.0]]
-    data["time"] = {"end": 0.35, "dem_steps_per_collision": 10}
+    # the precision of the test process (tests/conftest.py: DPIB_TEST_PRECISION); cli.main starts
+    # Taichi at the scene's
+    precision = os.environ.get("DPIB_TEST_PRECISION", "f64")
+    data["time"] = {"end": 0.35, "dem_steps_per_collision": 10, "precision": precision}
     prep = tmp_path / "umf_bed.toml"
     prep.write_text(toml_text.dumps(data))
     assert cli.main(["prepare", str(prep), "--out", str(tmp_path / "bed"), "--quiet"]) == 0
@@ -94,7 +97,7 @@ def test_minimum_fluidization_ramp(tmp_path):
     data["particles"] = {"density": 2500.0, "from": str(bed)}
     data["fluid"]["cells"] = [4, 4, 17]  # >= 3 d of the prepared bed's sampled mean diameter
     data["fluid"]["inflow_velocity"] = [[0.0, 0.0], [T_RAMP, U_END]]
-    data["time"] = {"end": T_RAMP, "dem_steps_per_collision": 10}
+    data["time"] = {"end": T_RAMP, "dem_steps_per_collision": 10, "precision": precision}
     data["output"] = {"series_interval": 0.001, "snapshot_interval": T_RAMP}
     scene = tmp_path / "umf.toml"
     scene.write_text(toml_text.dumps(data))
