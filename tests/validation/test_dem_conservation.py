@@ -61,7 +61,9 @@ def test_cluster_conserves_momentum():
 
     Reference: Newton's third law; the gathered pair forces are exact negatives
     of each other (same arithmetic with the sign flipped), so the only change
-    is the floating-point summation error, bounded here by 1e-12 of sum m|v|.
+    is the floating-point summation error, bounded here by 1e-12 of sum m|v|. With the
+    velocities stored in f32 (time.precision = "mixed") each of a step's two half kicks
+    rounds each velocity by at most half an ulp: |dP| <= steps eps_f32 sum m|v|.
     """
     rng = np.random.default_rng(5)
     pos, vel = lattice(4, 0.52e-3, [1.2e-3] * 3, rng, 0.05)
@@ -75,13 +77,15 @@ def test_cluster_conserves_momentum():
     v0 = m.dem.arrays()["velocity"]
     p0 = (mass[:, None] * v0).sum(axis=0)
     scale = (mass * np.linalg.norm(v0, axis=1)).sum()
-    x, v, _, _ = track(m, 400, every=20)
+    steps = 400
+    x, v, _, _ = track(m, steps, every=20)
     p = (mass[None, :, None] * v).sum(axis=1)
     assert np.all(x > R) and np.all(x < 0.004 - R), "the cluster touched a wall"
     rel = np.max(np.abs(p - p0)) / scale
     assert m.dem.max_overlap[None] > 0.0, "no contact happened"
-    print(f"max |dP| / sum m|v| = {rel:.2e}")
-    assert rel < 1e-12
+    bound = 1e-12 if v.dtype == np.float64 else steps * float(np.finfo(v.dtype).eps)
+    print(f"max |dP| / sum m|v| = {rel:.2e} (bound {bound:.2g})")
+    assert rel < bound
 
 
 def test_reordering_keeps_trajectories():
