@@ -117,7 +117,7 @@ def main(argv=None):
     ap.add_argument("--arch", default="cpu")
     ap.add_argument("--beads", type=int, default=20000)
     ap.add_argument("--steps", type=int, default=100)
-    ap.add_argument("--precision", default="f64", choices=("f64", "f32"))
+    ap.add_argument("--precision", default="f64", choices=("f64", "f32", "mixed"))
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--out", default=None)

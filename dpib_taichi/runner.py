@@ -184,7 +184,7 @@ def _check_gpu_memory(sc, arch: str):
     if gpu is not None and need > gpu[0]:
         raise UsageError(f"--arch {arch}: the scene needs about {need / 2**30:.4g} GiB of memory, more than "
                          f"{gpu[1]} ({gpu[0] / 2**30:.4g} GiB); use fewer beads (particles.count, fill_height, "
-                         "positions or from), fewer fluid.cells, time.precision = \"f32\", or --arch cpu")
+                         "positions or from), fewer fluid.cells, time.precision = \"mixed\" or \"f32\", or --arch cpu")
 
 
 def make_output_folder(out: str):

@@ -115,8 +115,8 @@ def _size_problems(d: dict, way: str, src, limits: bool) -> list[str]:
         if need > lim[0]:
             fix = [f"fewer beads ({keys})"] + (["fewer fluid.cells"] if "fluid" in d else []) \
                 + ([f"a lower contact.slots ({d['contact']['slots']} now)"] if d["contact"]["slots"] > 8 else []) \
-                + ({"f64": ['time.precision = "mixed" (f32 bead velocities, forces and histories) or "f32" '
-                            '(half the bytes of every real)'],
+                + ({"f64": ['time.precision = "mixed" (f32 bead velocities, forces and histories)',
+                            'time.precision = "f32" (half the bytes of every real)'],
                     "mixed": ['time.precision = "f32" (half the bytes of every real)']}.get(d["time"]["precision"], []))
             problems.append(f"{keys}: {n} beads need about {need / 2**30:.4g} GiB of memory ("
                             + ", ".join(f"{k} {v / 2**30:.4g} GiB" for k, v in parts.items())
