@@ -18,18 +18,19 @@ precision (``time.precision``, :func:`role_bytes`):
     f32         f32      f32
 
 "real" is Taichi's default float (kernel arithmetic and locals: f64 under mixed); "low" is a
-field that only carries a per-step increment or a rate, where f32's relative 7e-8 is far below
+field that only carries a per-step increment or a rate, where f32's relative 6e-8 is far below
 the scheme's own error (the DEM's O(dt^2) integration, the contact laws' fitted constants, the
 drag closures' 10-20 %): bead velocities v, w and their half-step copies vp, wp; bead forces
-and torques f, t, f_ext and the inbox of partner forces; the tangential spring histories
-(hist_dt, pair_dt, wall_dt, int_dt: an elastic displacement of at most mu f_n / k_t, a
-fraction of the overlap, never added to a position); the exchange's per-face coefficients and
+and torques f, t, f_ext and the inbox of partner forces; the pair store's damping factor
+pair_sm = sqrt(m_eff); the tangential spring histories (hist_dt, pair_dt, wall_dt, int_dt: an
+elastic displacement of at most mu f_n / k_t, a fraction of the overlap, never added to a
+position); the exchange's per-face coefficients and
 forces beta_*, bv_*, f_ib_* and its per-bead scratch (u_p, gradp_p, eps_p, beta_p, f_drag,
 f_press). Everything a difference of nearly equal numbers is taken from stays "real":
 positions x and radius (an overlap of 1e-3 d on a position of 1e2-1e3 d needs 1e-6-1e-8
 relative), the positions of the last list build x_ref, masses and inverse inertias, every sum
-and reduction (energies, momenta, the intruder's contact sum c_f/c_t and its block sums), the
-gas velocities and pressure, and the pressure solver's iterate and operator (an f32 iterate
+and reduction (energies, momenta, the voidage deposit solid, the intruder's contact sum
+c_f/c_t and its block sums), the gas velocities, voidage and pressure, and the pressure solver's iterate and operator (an f32 iterate
 stalls near 1e-7 relative residual, the scenes ask 1e-8). Kernels read "low" fields into f64
 arithmetic and store into them with an explicit ``ti.cast(..., field.dtype)`` (:func:`put`
 on the host), so the compiler is never asked to narrow silently.

@@ -7,10 +7,11 @@ N: bead capacity; S: contact-history slots per bead; NB: neighbour-list entries 
 C: binning-cell capacity; P = N * PAIRS_PER_BEAD: the pair store.
 
 Roles (physics/layout.py): "low" (f32 under time.precision = "mixed") are v, w, vp, wp, f, t,
-f_ext, the inbox of partner forces, the pair coefficient pair_sm and the spring histories hist_dt, pair_dt, wall_dt, int_dt;
-"real" the rest: x, radius, mass, inv_mass, inv_inertia, x_ref, the reorder scratch, the pair
-store's sqrt(m_eff), the laws, the intruder's contact sums c_f, c_t and blk_* and the guards'
-sums.
+f_ext, the inbox of partner forces, the pair coefficient pair_sm (sqrt(m_eff)) and the spring
+histories hist_dt, pair_dt, wall_dt, int_dt; "real" the rest: x, radius, mass, inv_mass,
+inv_inertia, x_ref, the reorder scratch tmp_v, tmp_s (x passes through them), the laws, the
+intruder's contact sums c_f, c_t, blk_* and its wall history int_wall_dt (6 entries), and the
+guards' sums.
 """
 from __future__ import annotations
 
