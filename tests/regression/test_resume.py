@@ -82,6 +82,25 @@ def test_resume_equals_uninterrupted(scene_file, reference, tmp_path):
             assert np.array_equal(got[name][1][k], a), (name, k)
 
 
+def test_resume_under_mixed_precision_equals_uninterrupted(scene_file, tmp_path):
+    """time.precision = "mixed" (f32 velocities, forces and histories in the checkpoint): N steps,
+    stop, --resume for N more == 2N steps, every series row and checkpoint array bit for bit; the
+    checkpoint keeps each array in its field's type (v, f, hist_dt float32; x, mass float64)."""
+    mixed = ("--threads", "1", "--quiet", "--set", "time.precision=mixed")
+    dpib("run", str(scene_file), "--out", str(tmp_path / "ref"), *mixed)
+    dpib("run", str(scene_file), "--out", str(tmp_path / "run"), *mixed, "--set", "time.end=0.01")
+    dpib("run", str(scene_file), "--out", str(tmp_path / "run"), *mixed, "--resume")
+    series, ck, snaps, status = read_all(tmp_path / "run" / "run.h5")
+    ref_series, ref_ck, ref_snaps, _ = read_all(tmp_path / "ref" / "run.h5")
+    assert status == "finished" and snaps == ref_snaps
+    for k in ref_series:
+        assert np.array_equal(series[k], ref_series[k]), k
+    for k in ref_ck:
+        assert np.array_equal(ck[k], ref_ck[k]) and ck[k].dtype == ref_ck[k].dtype, k
+    assert {ck[k].dtype for k in ("v", "w", "vp", "wp", "f", "t", "hist_dt", "wall_dt")} == {np.dtype(np.float32)}
+    assert {ck[k].dtype for k in ("x", "radius", "mass")} == {np.dtype(np.float64)}
+
+
 def test_sigkill_leaves_readable_file_and_resume_completes(scene_file, reference, tmp_path):
     """Kill -9 at a random moment (3 times); run.h5 opens each time and --resume finishes the run.
 
