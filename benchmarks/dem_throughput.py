@@ -1,6 +1,7 @@
 """DEM throughput: a settled bed, particle-steps per second, compile seconds, peak memory; LAMMPS alongside.
 
     python -m benchmarks.dem_throughput [--beads 32768] [--arch cpu|cuda] [--threads N]
+                                        [--precision f64|mixed|f32]
                                         [--steps 2000] [--no-lammps] [--lammps-np 2]
                                         [--cache cold|warm] [--repeat 3] [--out DIR] [--quick]
 
@@ -47,8 +48,8 @@ gives particle-steps/s, and the ratio ours/LAMMPS is printed. LAMMPS comes
 from the distribution's package (Debian: `apt-get install lammps`, which
 brings `lmp` and Open MPI's `mpirun`).
 
-Output: the section "<arch>, <N> beads" of the results page DIR/dem_throughput.md
-and the raw figures in DIR/dem_throughput_<arch>_<N>.json (DIR: --out, default
+Output: the section "<arch>, <N> beads" (", <precision>" added when not f64) of the results page DIR/dem_throughput.md
+and the raw figures in DIR/dem_throughput_<arch>_<N>[_<precision>].json (DIR: --out, default
 benchmarks/results, or benchmarks/results/quick with --quick: 4,096 beads, a short
 relaxation and 200 timed steps, to check the script).
 """
@@ -383,7 +384,7 @@ def run_ours(a, st, between=None):
     """Our timed runs: --repeat times (load, --warmup steps, --steps timed steps), each from the
     same bed; between(r, scene) runs after timed run r (LAMMPS's run r, so the two alternate and share
     the machine's slow and fast minutes). Reported: the fastest run (and every run's seconds)."""
-    arch_used = harness.init(a.arch, "f64", a.threads)
+    arch_used = harness.init(a.arch, a.precision, a.threads)  # (the bed is prepared in f64)
     n = st["diameter"].shape[0]
     box = tuple(float(v) for v in st["box"])
     m, scene = build_model(n, box)
@@ -540,6 +541,8 @@ def main(argv=None):
     ap.add_argument("--beads", type=int, default=None, help="beads (default 32768; 4096 with --quick)")
     ap.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "gpu", "vulkan", "metal"))
     ap.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    ap.add_argument("--precision", default="f64", choices=("f64", "mixed", "f32"),
+                    help="time.precision of the timed runs (a section of its own when not f64)")
     ap.add_argument("--steps", type=int, default=None, help="timed steps per run (default 2000; 200 with --quick)")
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--repeat", type=int, default=None,
@@ -608,7 +611,7 @@ def main(argv=None):
 
     info = harness.machine()
     ours, _scene = run_ours(a, st, None if a.no_lammps else lammps_turn)
-    machine = harness.machine_line(ours["arch"], a.threads, "f64", info)
+    machine = harness.machine_line(ours["arch"], a.threads, a.precision, info)
     if tmp_cache:
         shutil.rmtree(tmp_cache, ignore_errors=True)
     t_ours = harness.Timing(ours["seconds_each"])
@@ -666,9 +669,10 @@ def main(argv=None):
     out_dir = a.out or str(harness.RESULTS / "quick" if a.quick else harness.RESULTS)
     os.makedirs(out_dir, exist_ok=True)
     cmd = harness.command("dem_throughput", argv)
-    page = harness.write_section("dem_throughput", f"{ours['arch']}, {n} beads", body, cmd, machine,
+    tag = "" if a.precision == "f64" else f", {a.precision}"
+    page = harness.write_section("dem_throughput", f"{ours['arch']}, {n} beads{tag}", body, cmd, machine,
                                  "DEM throughput", PAGE_INTRO, out=out_dir)
-    raw = os.path.join(out_dir, f"dem_throughput_{ours['arch']}_{n}.json")
+    raw = os.path.join(out_dir, f"dem_throughput_{ours['arch']}_{n}{tag.replace(', ', '_')}.json")
     with open(raw, "w") as fh:
         json.dump(dict(command=cmd, date=harness.today(), machine=harness.machine(), contacts=contacts, ours=ours,
                        lammps=lam, lammps_skipped=why, ratio=(ours["psps"] / lam["psps"]) if lam else None,
