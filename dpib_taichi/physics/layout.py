@@ -100,8 +100,8 @@ def allocate(owner, table):
 
     from .. import backend
     types = {"f64": ti.f64, "f32": ti.f32, "i64": ti.i64, "i32": ti.i32, "u8": ti.u8}
-    roles = role_types(backend.precision() or "f64")
-    types.update(real=types[roles["real"]], low=types[roles["low"]])
+    low = role_types(backend.precision() or "f64")["low"]
+    types.update(real=float, low=ti.f32 if low == "f32" else float)  # float: Taichi's default_fp
     groups: dict = {}
     for f in table:
         dtype = types[f.dtype]
