@@ -4,10 +4,12 @@ and the refusal of a run whose output cannot fit.
 Estimate (bytes), from the scene's schedules (scene.derived) and its sizes, of the run folder
 (output/runfile.py: run.h5, snapshots/NNNNNN.h5, checkpoint.h5):
 
-    snapshots  = snapshots * ((10 n + 5 c_gas) r + H)     (one file each: position, velocity, angular
-                                                           velocity, radius per bead; voidage, pressure
-                                                           and the 3 velocity components per gas cell;
-                                                           H = SNAPSHOT_HEADERS, the HDF5 superblock and
+    snapshots  = snapshots * ((4 n + 5 c_gas) r + 6 n l + H)
+                                                          (one file each: position and radius (real),
+                                                           velocity and angular velocity (low) per
+                                                           bead; voidage, pressure and the 3 velocity
+                                                           components per gas cell; H =
+                                                           SNAPSHOT_HEADERS, the HDF5 superblock and
                                                            object headers of a snapshot file)
     run.h5     = ceil(rows / C) C * 48 * 8                (/series and /intruder: at most 48 columns
                                                            of 8 bytes a row, in chunks of C =
@@ -15,10 +17,10 @@ Estimate (bytes), from the scene's schedules (scene.derived) and its sizes, of t
                + FILE_HEADERS + snapshots * LINK_BYTES    (root attributes: the scene and the derived
                                                            quantities; the series' object headers; a
                                                            link per snapshot)
-    checkpoint = n (41 + 3 S + 3 g + 3 i) r + n (8 + 4 S) (x v w f t vp wp, wall_dt (6 walls), radius
-                                                           mass, hist_dt (S slots), f_ext (g = 1 with
-                                                           gas), int_dt (i = 1 with an intruder); pid,
-                                                           hist_n, hist_pid)
+    checkpoint = n (5 r + (36 + 3 S + 3 g + 3 i) l)       (x radius mass (real); v w f t vp wp,
+                 + n (8 + 4 S)                             wall_dt (6 walls), hist_dt (S slots), f_ext
+                                                           (g = 1 with gas), int_dt (i = 1 with an
+                                                           intruder) (low); pid, hist_n, hist_pid)
                + 6 c_gas r + CHECKPOINT_HEADERS           (its gas fields; its file's headers)
     run folder = snapshots + run.h5 + checkpoint
     peak       = run folder + checkpoint + run.h5         (a flush writes a new checkpoint and a copy of
@@ -26,7 +28,8 @@ Estimate (bytes), from the scene's schedules (scene.derived) and its sizes, of t
     frames     = frames * W H 3                           (PNG frames, at most their raw RGB size)
     video      = frames / 10                              (the MP4 of the frames)
 
-with n beads, c_gas gas cells, r the bytes of a real (8 for f64, 4 for f32), S the history
+with n beads, c_gas gas cells, r and l the bytes of a "real" and a "low" field
+(physics/layout.py: 8 and 8 for f64, 8 and 4 for mixed, 4 and 4 for f32), S the history
 slots, snapshots = floor(S_end / s_snap) + 1 + (1 when the end is off the schedule) and rows
 alike. The free space is statvfs's f_bavail * f_frsize (what an unprivileged process may use).
 """
@@ -82,7 +85,9 @@ def output_bytes(scene) -> dict:
     the estimate of the module docstring (bytes); total = peak + frames (with the video)."""
     d, dd = scene.data, scene.derived
     n = int(dd["n_beads"])
-    r = 8 if d["time"]["precision"] == "f64" else 4
+    from ..physics.layout import role_bytes
+    sizes = role_bytes(d["time"]["precision"])
+    r, lo = sizes["real"], sizes["low"]
     S = int(d["contact"]["slots"])
     cells = 1
     if "fluid" in d:
@@ -95,9 +100,9 @@ def output_bytes(scene) -> dict:
     rows = _scheduled(end, int(dd["series_steps"]))
     g, i = int("fluid" in d), int("intruder" in d)
     rows = -(-rows // SERIES_CHUNK) * SERIES_CHUNK
-    snapshots = snaps * ((10 * n + 5 * cells) * r + SNAPSHOT_HEADERS)
+    snapshots = snaps * ((4 * n + 5 * cells) * r + 6 * n * lo + SNAPSHOT_HEADERS)
     run_h5 = rows * 48 * 8 + FILE_HEADERS + snaps * LINK_BYTES
-    checkpoint = (n * (41 + 3 * S + 3 * g + 3 * i) * r + n * (8 + 4 * S) + 6 * cells * r
+    checkpoint = (n * (5 * r + (36 + 3 * S + 3 * g + 3 * i) * lo) + n * (8 + 4 * S) + 6 * cells * r
                   + CHECKPOINT_HEADERS)
     run_file = snapshots + run_h5 + checkpoint
     peak = run_file + checkpoint + run_h5
