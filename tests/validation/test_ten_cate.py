@@ -21,24 +21,18 @@ run must also pass the peak (the speed has fallen again at the end time).
 
 Measured (2-core CPU shared with other work, f64; MEASURED below has the wall times):
     D/h = 5: E2 u_peak = 0.05964 m/s (+4.4%) at t = 1.51 s; E4 0.12515 m/s (+2.1%) at t = 0.96 s
-    D/h = 8: E2 0.05959 m/s (+4.4%) at t = 1.47 s;           E4 0.12563 m/s (+2.5%) at t = 0.94 s
-    (D/h = 8 and the sensitivities with the gas momentum in advective form; at D/h = 5 that form
-    gave E2 0.05954 m/s, E4 0.12134 m/s)
-    sensitivity, E2 at D/h = 5: half the flow step 0.05869 m/s (+2.8%: the explicit coupling's
-    time error is 1.5% at the scene's step); r_d = 0.3 instead of 0.5: 0.05432 m/s (-4.9%).
-E4 used to miss at both resolutions (-13.5% at D/h = 5, -9.1% at D/h = 8; xfail until then):
-the predictor (physics/fluid/flow.py) switched to first-order upwind where the cell Peclet
-number |a| h rho/mu exceeded 2, and the sphere drags the oil along at its own speed, so near the
-sphere |a| h rho/mu = 0.11 x 2.94e-3 x 960/0.058 = 5 (E4; 0.8 for E2, which stays central): the
-upwind numerical viscosity |a| h/2 = 1.6e-4 m^2/s was 2.7 times the oil's 6.0e-5, in the
-boundary layer and the wake. The predictor now adds only the numerical diffusion forward Euler
-needs (flow.py, "Advection": none where sum_d a_d^2 dt/nu <= 2, i.e. |a| < 0.134 m/s at the
-E4 step of 6.7 ms, D/h = 5). At D/h = 8 (3.4 ms) the peak equals, to 5 digits, the one with
-central differences everywhere (0.12563 m/s, run on a scratch copy); at D/h = 5 the scheme adds
-some inside the sphere only, where the unforced internal fluid runs at up to 0.153 m/s against
-the sphere's 0.121 (at t = 0.81 s, from cell-centre velocities: 23 cells at r/R = 0.6-0.85
-above the limit, sum a^2 dt/nu up to 2.65),
-and the peak is 1.0% below the 0.12255 m/s (-0.05%) of central differences everywhere.
+    D/h = 8: E2 0.05963 m/s (+4.4%) at t = 1.50 s;           E4 0.12706 m/s (+3.6%) at t = 0.93 s
+    sensitivity, E2 at D/h = 5 (measured with the gas momentum in advective form): half the flow
+    step 0.05869 m/s (+2.8%: the explicit coupling's time error is 1.5% at the scene's step);
+    r_d = 0.3 instead of 0.5: 0.05432 m/s (-4.9%).
+Why the predictor adds no upwinding (E4 is the case that shows it): the sphere drags the oil
+along at its own speed, so near the sphere the cell Peclet number is |a| h rho/mu = 0.11 x 2.94e-3
+x 960/0.058 = 5 (E4; 0.8 for E2). First-order upwind there would add a numerical viscosity
+|a| h/2 = 1.6e-4 m^2/s, 2.7 times the oil's 6.0e-5, in the boundary layer and the wake (it made
+E4 miss by -13.5% at D/h = 5). The predictor adds only the numerical diffusion forward Euler
+needs (flow.py, "Advection": none where sum_d a_d^2 dt/nu <= 2, i.e. |a| < 0.134 m/s at the E4
+step of 6.7 ms, D/h = 5): at D/h = 5 that is some inside the sphere only, where the unforced
+internal fluid runs faster than the sphere.
 """
 import numpy as np
 import pytest
@@ -47,7 +41,7 @@ from dpib_taichi.validation.ten_cate import FINE, SCENES, U_MAX, settle  # noqa:
 
 # measured u_peak (m/s) and the wall time of the run (2-core CPU, compile included)
 MEASURED = {("E2", 5): (0.05964, "106 s"), ("E4", 5): (0.12515, "34 s"),
-            ("E2", 8): (0.05959, "260 s"), ("E4", 8): (0.12563, "158 s")}
+            ("E2", 8): (0.05963, "659 s, shared CPU"), ("E4", 8): (0.12706, "242 s, shared CPU")}
 
 
 def _check(case, tol, overrides=()):
