@@ -189,16 +189,16 @@ def poisson(ctx: Context):
                 "ghost-value no-slip wall, (h/L)^2 (tests/validation/test_flow.py). Wall seconds: "
                 "the march (steps ~ n^2 at the viscous limit). The pressure rhs is zero up to the "
                 "predictor's round-off here (one ulp of v along the channel once the flow is near "
-                "steady), so the case tests the predictor, not the solver; MGPCG to 1e-10 in f64, "
-                "to the loader's f32 floor in f32 (an f32 solve cannot reduce a round-off rhs "
-                "1e-10-fold).", f32_quick=False)
+                "steady), so the case tests the predictor, not the solver: MGPCG to 1e-10 in f64, to "
+                "1e-3 in f32, where a solve stalls on a round-off rhs at about 1e-7 n^2 of it "
+                "(2.5e-5 at n = 16, above the loader's f32 floor of 1e-5).", f32_quick=False)
 def channel(ctx: Context):
     from dpib_taichi.validation import channel as case
     sizes = [4, 8, 16] if ctx.quick else [4, 8, 16, 32, 64]
     rows = []
     compile_s = 0.0
     for n in sizes:
-        r = case.run(n, "mgpcg", _f32_tolerance(1e-10, (n, 2, 2)) if ctx.precision == "f32" else 1e-10)
+        r = case.run(n, "mgpcg", 1e-3 if ctx.precision == "f32" else 1e-10)
         compile_s += r["first_call_s"]
         rows.append(dict(setting=n, error=r["max_error"], wall_s=r["wall_s"], particle_steps_per_s=None,
                          steps=r["steps"], rms_error=r["rms_error"], expected=r["expected_max"],
