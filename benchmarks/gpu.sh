@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # GPU checks on any CUDA machine, from a clean checkout: the DEM throughput benchmark with
-# --arch cuda at 32,768 and 2.16 million beads, the kernel profile and compile times of a coupled
-# impact step in f64 and f32, and the CUDA counterparts of the CPU physics tests.
+# --arch cuda at 32,768 and 2.16 million beads (f64, and at 32,768 also time.precision "mixed"),
+# the kernel profile and compile times of a coupled impact step in f64, mixed and f32, and the
+# CUDA counterparts of the CPU physics tests.
 #
 #   bash benchmarks/gpu.sh [OUT_DIR]
 #
@@ -28,9 +29,9 @@
 #   GPU_TESTS  the test files run with DPIB_TEST_ARCH=GPU_ARCH (default: the list below)
 #
 # Stages, in order (cap in seconds, applied only with BUDGET_S): install 120 (only with WHEELS),
-# smoke 60 (Taichi on the GPU), bench 120 (BEADS, 2 timed runs), profile 240 and profile32 240
-# (benchmarks/kernel_profile.py in f64 and f32: cold and warm compile, Taichi's kernel profiler
-# table), tests 300 (GPU_TESTS: pytest,
+# smoke 60 (Taichi on the GPU), bench 120 (BEADS, 2 timed runs), benchmixed 120 (the same under
+# mixed precision), profile 240, profilemixed 240 and profile32 240 (benchmarks/kernel_profile.py
+# in f64, mixed and f32: cold and warm compile, Taichi's kernel profiler table), tests 300 (GPU_TESTS: pytest,
 # -n 4 when pytest-xdist is there, -v so that a run stopped early still lists what passed),
 # bigbed 300 (the BEADS_BIG lattice bed relaxed on the GPU, saved to benchmarks/.cache whole or
 # not at all, so that a rerun finds it), bigbench 600 (one timed run from that bed).
@@ -142,10 +143,14 @@ print('taichi', ti.__version__, 'numpy', numpy.__version__, 'on', backend.init('
 # the DEM benchmark: our code only (LAMMPS is a CPU code), the fastest of 2 runs, cold compile measured
 stage bench 120 "$PY" -m benchmarks.dem_throughput --arch "$ARCH" --beads "$BEADS" --relax "$RELAX" \
   --steps "$STEPS" --repeat 2 --split-steps 20 --no-lammps --out "$OUT_DIR"
+stage benchmixed 120 "$PY" -m benchmarks.dem_throughput --arch "$ARCH" --beads "$BEADS" --relax "$RELAX" \
+  --steps "$STEPS" --repeat 2 --split-steps 20 --no-lammps --precision mixed --out "$OUT_DIR"
 
-# compile times and the kernels of a coupled impact step, f64 and f32
+# compile times and the kernels of a coupled impact step, f64, mixed and f32
 stage profile 240 "$PY" -m benchmarks.kernel_profile --arch "$ARCH" --beads "$PROFILE_BEADS" \
   --steps "$PROFILE_STEPS" --out "$OUT_DIR"
+stage profilemixed 240 "$PY" -m benchmarks.kernel_profile --arch "$ARCH" --beads "$PROFILE_BEADS" \
+  --steps "$PROFILE_STEPS" --precision mixed --out "$OUT_DIR"
 stage profile32 240 "$PY" -m benchmarks.kernel_profile --arch "$ARCH" --beads "$PROFILE_BEADS" \
   --steps "$PROFILE_STEPS" --precision f32 --out "$OUT_DIR"
 
