@@ -48,11 +48,9 @@ from dpib_taichi.validation.ib_drag import D, H, N_MD, RD, RHO, U, schiller_naum
 TOL = 0.10
 
 # measured C_D (40 x 40 x nz box, 8 D wide), wall time of the run (2-core CPU, compile included)
-# (slow test_confinement_re10: 94 s; C_D 4.384 vs 4.353)
-# (Re = 50: 1.588 before the advection change of commit 4f006b1, which stopped upwinding the
-# free stream at cell Peclet 10; 1.676, +8.9%, with the gas momentum in advective form;
-# benchmarks/results/ib_drag.md; Re = 10 was 4.383 in advective form)
-MEASURED = {1: (29.43, "106 s"), 10: (4.351, "59 s"), 50: (1.6096, "45 s")}
+# (slow test_confinement_re10: 94 s; C_D 4.384 vs 4.353; C_D against D/h at Re = 50:
+# benchmarks/results/ib_drag.md)
+MEASURED = {1: (29.42, "166 s, shared CPU"), 10: (4.351, "59 s"), 50: (1.6096, "45 s")}
 
 
 def sphere_drag(re, cells=(40, 40, 56), t_end=5.0, z_c=4.0, dh=5.0, rd=RD):
