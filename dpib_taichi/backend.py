@@ -73,8 +73,16 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
         _state["settings"] = None
         raise BackendError(f"cannot start Taichi on arch = {arch!r}: {exc}") from None
     _state["settings"] = settings
+    _state["generation"] = _state.get("generation", 0) + 1
     _state["arch"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
     return _state["arch"]
+
+
+def generation() -> int:
+    """How many times Taichi has been (re)initialised in this process. A re-initialisation
+    destroys every field allocated before it: whoever keeps fields across calls (model.build's
+    reuse cache) must drop them when this number changes."""
+    return _state.get("generation", 0)
 
 
 def arch_name() -> str | None:

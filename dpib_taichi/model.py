@@ -37,7 +37,18 @@ from .physics.dem.layout import dem_capacities
 from .physics.dem.solver import DEM
 from .scene.load import Scene
 
-_cache: dict = {}
+_cache: dict = {}  # reused DEMs, gases and IBs (build(reuse=True)) of backend generation _cache_gen
+_cache_gen = [0]
+
+
+def _reusable() -> dict:
+    """The reuse cache, emptied when Taichi was re-initialised since it was filled (the fields
+    of its instances died with the old Taichi program)."""
+    from . import backend
+    if _cache_gen[0] != backend.generation():
+        _cache.clear()
+        _cache_gen[0] = backend.generation()
+    return _cache
 
 
 @dataclass
@@ -212,7 +223,7 @@ def build(scene: Scene, reuse: bool = False) -> Model:
     periodic = bool(scene.data["domain"]["periodic"])
     if reuse:
         key = (_pow2(n, 256), _pow2(cells, 4096), slots, fluid, intruder, periodic)
-        dem = _cache.get(key)
+        dem = _reusable().get(key)
         if dem is None:
             dem = _cache[key] = DEM(key[0], key[1], slots, ext_force=fluid, body=_new_body(scene),
                                     periodic=periodic)

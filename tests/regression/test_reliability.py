@@ -312,6 +312,7 @@ density = 7800.0
 position = [0.006, 0.006, 0.012]
 """
     sizes = {}
+    before = model.build(load_scene(text=SCENE, place=False), reuse=True).dem
     for precision, text in ((p, t) for p in ("f64", "mixed") for t in (SCENE, gas)):
         backend.init("cpu", precision)
         sc = load_scene(text=text, place=False, overrides=[f"time.precision={precision}"])
@@ -334,3 +335,9 @@ position = [0.006, 0.006, 0.012]
         sizes[precision, text] = total
     assert all(sizes["mixed", t] < sizes["f64", t] for t in (SCENE, gas))
     backend.init("cpu", "f64")
+    # the re-initialisations above destroyed every field: build(reuse=True) must not hand out
+    # the DEM cached before them (writing one of its fields crashed the process, SIGFPE)
+    after = model.build(load_scene(text=SCENE, place=False), reuse=True).dem
+    assert after is not before
+    after.skin[None] = 1e-4
+    assert after.skin[None] == 1e-4
