@@ -98,7 +98,9 @@ def test_sigterm_stops_at_a_checkpoint_lock_refuses_a_second_run_and_resume_is_b
     stop = int(attrs["steps"])
     assert int(ck["step"]) == stop > 0
     assert str(proc.pid) in (out / ".dpib.lock").read_text()  # left behind: must not block
-    t_end = round(float(attrs["sim_time"]) + 0.003, 4)
+    # at least 0.01 s: the estimate below is checked on a folder whose size does not hang on when
+    # the signal came (at 0.0038 s the estimated HDF5 headers alone put it 26% above the size)
+    t_end = max(round(float(attrs["sim_time"]) + 0.003, 4), 0.01)
     dpib("run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet", "--resume",
          "--set", f"time.end={t_end}")
     ref = tmp_path / "ref"
