@@ -13,7 +13,8 @@ Sweeps (each a `dpib sweep`, so finished points are skipped when run again):
   stiffness  contact.k_n = 100, 200, 400, 800 N/m at 2 m/s, the DEM step following t_c (t_c/20)
 --quick runs two stiffnesses only (100 and 400 N/m).
 --deep runs the speed sweep of scenes/study/crater_deep.toml instead: a bed 3 D deep with
-k_n = 400 N/m (with 1 mm beads the paper's dimensionless stiffness), about 4x the README scene's
+k_n = 400 N/m (with 1 mm beads twice the paper's dimensionless stiffness k_n / (rho_p d v0^2);
+scenes/study/gas_size has the paper's), about 4x the README scene's
 time per point.
 --report SWEEP_DIR ... checks the trends on the finished points of speed sweeps already run.
 --table RUN_DIR ... tabulates single runs (each RUN_DIR holds a run.h5 of scenes/crater.toml or

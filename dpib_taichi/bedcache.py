@@ -9,10 +9,12 @@ changing any parameter of the preparation, or the code, makes a new bed; editing
 scene (intruder speed, end time...) does not.
 
 Cache folder: ``$DPIB_BED_CACHE`` if set, else ``~/.cache/dpib_taichi/beds``. The bed is
-prepared by :func:`dpib_taichi.runner.ensure_bed`, which writes it atomically (a temporary
-folder renamed into place), so an interrupted preparation never leaves a half bed behind, and
-two sweep processes preparing the same bed at once both end with a complete one. This module
-only names things: it runs nothing and imports nothing of the package but its version.
+prepared by :func:`dpib_taichi.runner.ensure_bed` in ``<name>-<key>.partial`` and renamed into
+place when complete, so a stopped preparation never leaves a half bed behind (the next process
+that needs the bed continues it from its checkpoint); it holds the lock ``<name>-<key>.lock``
+meanwhile, so a second process that needs the same bed (another sweep point) waits for it
+instead of preparing it twice. This module only names things: it runs nothing and imports
+nothing of the package but its version.
 """
 from __future__ import annotations
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import copy
 import os
-import shutil
 import sys
 import tempfile
 
@@ -123,6 +122,7 @@ def _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, un
         writer = RunWriter(path, create=False)
         sim = Simulation(model, writer, quiet=quiet, hooks=hooks)
         sim.prior_wall = float(attrs.get("wall_seconds", 0.0))
+        sim.restore_watch(ck)
         # the resumed scene's text (time.end may have changed), as late as can be
         writer.flush(None, dict(scene=sc.text, status="running"))
     else:  # (an old run under force, run.h5, snapshots/ and checkpoint.h5, is removed at the first flush, not before)
@@ -260,31 +260,51 @@ def ensure_bed(prep_path: str, arch: str = "cpu", threads: int | None = None, lo
     """Path of the cached bed of the preparation scene ``prep_path``, prepared first when absent.
 
     The preparation runs in this process (Taichi initialised for its precision) as
-    :func:`prepare_bed` does, in a temporary folder renamed into place when complete (see
-    :mod:`dpib_taichi.bedcache`); its run file stays next to the bed. A Ctrl-C during the
-    preparation leaves no bed and stops the caller too (KeyboardInterrupt).
+    :func:`prepare_bed` does, in the folder ``<bed folder>.partial`` next to where the bed
+    goes, renamed into place when complete (see :mod:`dpib_taichi.bedcache`); its run file
+    stays next to the bed. The preparation holds the lock ``<bed folder>.lock`` from start to
+    rename: another process that needs the same bed meanwhile waits for it instead of preparing
+    it twice. A preparation that was stopped (Ctrl-C, SIGTERM, SIGKILL, the machine going
+    down) is continued from its last checkpoint by the next process that needs the bed, bit
+    for bit as if it had not stopped; one whose run file has no checkpoint to continue from is
+    started again. A Ctrl-C during the preparation stops the caller too (KeyboardInterrupt).
     """
+    import fcntl
+
     path = bedcache.bed_path(load_scene(prep_path))
     if os.path.exists(path):
         return path
     final = os.path.dirname(path)
+    work = final + ".partial"
     os.makedirs(os.path.dirname(final), exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=os.path.basename(final) + ".", dir=os.path.dirname(final))
-    log(f"preparing the bed {prep_path} -> {path} (cached for later runs)")
+    fd = os.open(final + ".lock", os.O_RDWR | os.O_CREAT, 0o644)
     try:
         try:
-            prepare_bed(prep_path, tmp, arch=arch, threads=threads, force=True, quiet=True)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log(f"waiting for the bed {path}: another process is preparing it")
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:  # no flock on this file system: go on unlocked
+            pass
+        if os.path.exists(path):  # prepared while this process waited
+            return path
+        resume = os.path.exists(os.path.join(work, "run.h5"))
+        log(f"preparing the bed {prep_path} -> {path} (cached for later runs)"
+            + (f"; continuing the stopped preparation in {work}" if resume else ""))
+        try:
+            try:
+                prepare_bed(prep_path, work, arch=arch, threads=threads, resume=resume, force=not resume,
+                            quiet=True)
+            except UsageError as exc:
+                if not resume:
+                    raise
+                log(f"note: {work} cannot be continued ({exc}); preparing the bed again")
+                prepare_bed(prep_path, work, arch=arch, threads=threads, force=True, quiet=True)
         except Interrupted:
             raise KeyboardInterrupt from None
-        try:
-            os.rename(tmp, final)
-        except OSError:  # another process finished the same bed first: keep theirs
-            if not os.path.exists(path):
-                raise
-            shutil.rmtree(tmp, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        os.rename(work, final)
+    finally:
+        os.close(fd)
     return path
 
 

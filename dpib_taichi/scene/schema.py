@@ -195,6 +195,10 @@ SCHEMA: dict[str, Any] = {
         "mode": Key("choice", "free", None, "free, fixed or prescribed velocity", ("free", "fixed", "prescribed")),
         "forcing_iterations": Key("int", 3, in_range(1, 20),
                                   "multi-direct-forcing passes per flow step (1: Uhlmann's single forcing)"),
+        "end_after_stop": Key("float", None, non_negative,
+                              "end the run this long after the intruder stops, s: after the first series row "
+                              "at which its vertical velocity has turned from down to up or zero (the paper's "
+                              "stopping time), the run ends this much later (unset: at time.end)"),
         "retraction": Key("float", 0.5, non_negative,
                           "IB markers retracted this fraction of a cell inside the surface (Breugem 2012)"),
     },

@@ -58,6 +58,11 @@ class Simulation:
         self.last_flush_wall = _time.perf_counter()
         self.energy_ref = None  # (E at the start of this process's stepping, energy scale so far)
         self.checked_step = None  # the step of the last guard check that passed
+        # intruder.end_after_stop: the stopping time is watched on the /intruder rows
+        body_keys = model.scene.data.get("intruder", {}) if getattr(model, "body", None) is not None else {}
+        self.end_after_stop = body_keys.get("end_after_stop")
+        self.last_row_vz = float("nan")  # the vertical velocity of the last /intruder row
+        self.stop_time = float("nan")    # the stopping time once seen
 
     # ------------------------------------------------------------ output pieces
     def series_row(self, reset: bool = True) -> dict:
@@ -94,7 +99,32 @@ class Simulation:
     def _rows(self, reset: bool = True):
         self.writer.add_row("series", self.series_row(reset=reset))
         if getattr(self.model, "body", None) is not None:
-            self.writer.add_row("intruder", self.intruder_row())
+            row = self.intruder_row()
+            self.writer.add_row("intruder", row)
+            if self.end_after_stop is not None and reset:  # scheduled rows only (as a resume keeps them)
+                self._watch_stop(float(row["time"]), float(row["velocity"][2]))
+
+    def _watch_stop(self, t: float, vz: float):
+        """intruder.end_after_stop: at the first row whose v_z >= 0 after one with v_z < 0 (the
+        stopping time of analysis.kinematics, there interpolated between the two rows), bring
+        the end forward to this row's time plus end_after_stop (never past time.end)."""
+        if self.stop_time != self.stop_time and self.last_row_vz < 0.0 <= vz:
+            self.stop_time = t
+            self._end_at_stop()
+            self.log(f"the intruder stopped by t = {t:.6g} s; the run ends at t = "
+                     f"{self.end_steps * self.model.dt:.6g} s (intruder.end_after_stop)")
+        self.last_row_vz = vz
+
+    def _end_at_stop(self):
+        after = int(np.ceil(self.end_after_stop / self.model.dt - 1e-9))
+        self.end_steps = min(self.end_steps, int(round(self.stop_time / self.model.dt)) + after)
+
+    def restore_watch(self, ck: dict):
+        """The stop watch of a checkpoint (written by :meth:`checkpoint`), on resume."""
+        if self.end_after_stop is not None and "stop_watch" in ck:
+            self.last_row_vz, self.stop_time = (float(v) for v in ck["stop_watch"])
+            if self.stop_time == self.stop_time:
+                self._end_at_stop()
 
     def snapshot(self) -> dict:
         snap = {"particles": self.model.dem.arrays(by_pid=True)}
@@ -112,6 +142,8 @@ class Simulation:
     def checkpoint(self) -> dict:
         st = self.model.state()
         st["time"] = np.float64(self.model.time)
+        if self.end_after_stop is not None:
+            st["stop_watch"] = np.array([self.last_row_vz, self.stop_time], dtype=np.float64)
         return st
 
     # ------------------------------------------------------------ guards
@@ -288,9 +320,12 @@ class Simulation:
         return min(c for c in cands if c > s)
 
     def _status_attrs(self, status: str) -> dict:
-        return dict(status=status, steps=self.model.step_index, sim_time=self.model.time,
-                    wall_seconds=self.prior_wall + self.wall_seconds,
-                    compile_seconds=self.compile_seconds, hook_seconds=self.hook_seconds)
+        attrs = dict(status=status, steps=self.model.step_index, sim_time=self.model.time,
+                     wall_seconds=self.prior_wall + self.wall_seconds,
+                     compile_seconds=self.compile_seconds, hook_seconds=self.hook_seconds)
+        if self.stop_time == self.stop_time:
+            attrs["intruder_stop_time"] = self.stop_time
+        return attrs
 
     def flush(self, status: str = "running", with_checkpoint: bool = True):
         if self.writer is None:

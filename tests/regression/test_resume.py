@@ -256,7 +256,7 @@ def test_ctrl_c_before_stepping_exits_cleanly_and_keeps_the_old_file(scene_file,
     assert cli.main(["run", str(scene_file), "--out", str(old), "--quiet", "--force", *arch]) == 130
     assert (old / "run.h5").read_bytes() == before
     # Ctrl-C in a bed preparation stops the run that asked for the bed the same way, and
-    # leaves no bed (nor its temporary folder) in the cache
+    # leaves no bed in the cache (only the lock file of the preparation)
     from dpib_taichi import runner
     from dpib_taichi.errors import Interrupted
 
@@ -267,7 +267,33 @@ def test_ctrl_c_before_stepping_exits_cleanly_and_keeps_the_old_file(scene_file,
     monkeypatch.setenv("DPIB_BED_CACHE", str(tmp_path / "beds"))
     with pytest.raises(KeyboardInterrupt):
         runner.ensure_bed(str(scene_file))
-    assert list((tmp_path / "beds").iterdir()) == []
+    assert [p.suffix for p in (tmp_path / "beds").iterdir()] == [".lock"]
+
+
+def test_a_stopped_bed_preparation_is_continued(scene_file, reference, tmp_path, monkeypatch):
+    """A bed preparation stopped half way (its folder ``<bed>.partial`` holds a run file with a
+    checkpoint at 0.01 s of 0.02 s) is continued by the next ensure_bed, not started again: the
+    bed's beads are the uninterrupted run's last snapshot bit for bit (the resume promise), the
+    partial folder becomes the bed's folder, and a second call finds the bed."""
+    from dpib_taichi import bedcache, runner
+    from dpib_taichi.scene.load import load_scene
+
+    monkeypatch.setenv("DPIB_BED_CACHE", str(tmp_path / "beds"))
+    bed = bedcache.bed_path(load_scene(str(scene_file)))
+    partial = os.path.dirname(bed) + ".partial"
+    dpib("run", str(scene_file), "--out", partial, "--threads", "1", "--quiet", "--set", "time.end=0.01")
+    said = []
+    arch = os.environ.get("DPIB_TEST_ARCH", "cpu")  # the worker's Taichi as conftest set it up
+    assert runner.ensure_bed(str(scene_file), arch=arch, log=said.append) == bed
+    assert "continuing the stopped preparation" in said[0], said
+    assert not os.path.exists(partial)
+    last = max(read_snapshots(reference_path(reference)).values(), key=lambda s: s[0])[1]
+    with h5py.File(bed, "r") as f:
+        got = {k: np.asarray(v) for k, v in f["snapshots/000000/particles"].items()}
+        assert f.attrs["beads"] == len(last["radius"])
+    for k in ("position", "velocity", "angular_velocity", "radius"):
+        assert np.array_equal(got[k], last[k]), k
+    assert runner.ensure_bed(str(scene_file), arch=arch, log=said.append) == bed and len(said) == 1
 
 
 def test_run_scene_from_python_gives_the_command_lines_run(scene_file, reference, tmp_path):
