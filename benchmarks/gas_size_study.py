@@ -11,12 +11,12 @@ de-fluidising, each impact at v0 = 0.5, 1, 2 and 3 m/s with gas (impact_*.toml) 
 v0 larger by one part in a million (the same bed): how far two runs differ with no gas
 difference between them, the scale against which the gas's total effect is read.
 
-``run`` prepares the beds (one process each, ``--jobs`` at a time, into the bed cache), then
-runs every point, ``--jobs`` at a time, each with ``cores / jobs`` threads, into
-``OUT/<size>/<gas|nogas|control>/v=<v0>/``. It is resumable as ``dpib sweep`` is (the same
+``run`` runs every point, ``--jobs`` at a time, each with ``cores / jobs`` threads, into
+``OUT/<size>/<gas|nogas|control>/v=<v0>/`` (the sizes taking turns: :func:`points`); the first
+run of a size prepares its bed into the bed cache, and the others of that size wait for it
+(:func:`dpib_taichi.runner.ensure_bed`). It is resumable as ``dpib sweep`` is (the same
 planning, :func:`dpib_taichi.sweep.plan_point`): finished points are skipped, stopped ones
-continue from their checkpoint, failed ones run again; a stopped bed preparation continues
-(:func:`dpib_taichi.runner.ensure_bed`). ``report`` reads the run files present and writes the
+continue from their checkpoint, failed ones run again, and a stopped bed preparation continues. ``report`` reads the run files present and writes the
 figures (benchmarks/results/gas_size/*.png: Figs. 9/10, 11, 6/7 and the summary) and the
 results page gas_size.md (a table per size, the study's cost). Analysis:
 :mod:`dpib_taichi.analysis.gas_effect`.
@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -48,12 +47,14 @@ def scene(size: str, kind: str) -> Path:
 
 
 def points(sizes) -> list:
-    """(size, kind, v0) of every run, the larger beds first (they finish first)."""
-    out = []
-    for size in sizes:
-        out += [(size, "gas", v) for v in SPEEDS] + [(size, "nogas", v) for v in SPEEDS]
-        out.append((size, "control", CONTROL_V))
-    return out
+    """(size, kind, v0) of every run. The sizes take turns, so that the first runs at a time are
+    of different sizes (each prepares its own bed if it is not in the cache yet, while a second
+    run of a size waits for the bed); within a size the pairs with and without gas come
+    together, the fastest first (the largest gas effect in the paper), the control after 2 m/s."""
+    order = [("gas", 3.0), ("nogas", 3.0), ("gas", 1.0), ("nogas", 1.0), ("gas", 2.0), ("nogas", 2.0),
+             ("control", CONTROL_V), ("gas", 0.5), ("nogas", 0.5)]
+    assert sorted(v for k, v in order if k == "gas") == sorted(SPEEDS)
+    return [(size, kind, v) for kind, v in order for size in sizes]
 
 
 def folder(out: Path, size: str, kind: str, v0: float) -> Path:
@@ -61,35 +62,12 @@ def folder(out: Path, size: str, kind: str, v0: float) -> Path:
 
 
 # ----------------------------------------------------------------------------- run
-def _prepare_beds(sizes, jobs: int, threads: int, log):
-    """Each size's bed in the cache (ensure_bed in its own process, jobs at a time)."""
-    from dpib_taichi import bedcache
-    from dpib_taichi.scene.load import load_scene
-    todo = [s for s in sizes if not os.path.exists(bedcache.bed_path(load_scene(str(SCENES / f"bed_{s}.toml"))))]
-    running = []
-    while todo or running:
-        while todo and len(running) < jobs:
-            s = todo.pop(0)
-            code = (f"from dpib_taichi.runner import ensure_bed; "
-                    f"ensure_bed({str(SCENES / f'bed_{s}.toml')!r}, threads={threads})")
-            log(f"bed {s}: preparing (or continuing) {SCENES / f'bed_{s}.toml'}")
-            running.append((s, subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)))
-        time.sleep(5.0)
-        for s, p in list(running):
-            if p.poll() is not None:
-                running.remove((s, p))
-                if p.returncode != 0:
-                    raise SystemExit(f"bed {s}: the preparation exited with {p.returncode}")
-                log(f"bed {s}: ready")
-
-
 def run(out: Path, sizes, jobs: int, log=print) -> int:
     from dpib_taichi import sweep
     from dpib_taichi.scene.load import load_scene
     cores = os.cpu_count() or 1
     threads = max(1, cores // jobs)
     t0 = time.perf_counter()
-    _prepare_beds(sizes, jobs, threads, log)
     tasks = []
     for i, (size, kind, v0) in enumerate(points(sizes)):
         where = folder(out, size, kind, v0)
