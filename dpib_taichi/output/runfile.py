@@ -11,7 +11,7 @@ it (HDF5 resolves a relative external link against the folder of the file that h
 
 Why several files: a flush then writes only what is new. Each snapshot is written once, to its
 own file, and never rewritten; the checkpoint (fixed size) is one file rewritten whole; run.h5,
-small (rows and links), is rewritten by copy and rename. In-place appends to one HDF5 file
+small (rows and links), is rewritten object by object (so it holds no dead space) and renamed. In-place appends to one HDF5 file
 would be cheaper still but are not crash safe (a kill in the middle of a write may leave its
 metadata half written), so every file is written under a temporary name, fsynced and renamed
 (atomic on POSIX), and a flush makes its files visible in this order:
@@ -384,13 +384,29 @@ class RunWriter:
                                   "the checkpoint is the previous one") from None
         self.output_seconds = prior + time.perf_counter() - t0
 
+    def _copy(self, tmp: str):
+        """run.h5 rewritten at ``tmp`` object by object (attributes, row groups, links), not byte
+        for byte: a byte copy edited in place keeps the space of every attribute and link it
+        rewrites (HDF5 does not reuse freed space across opens), so run.h5 would grow by some
+        kilobytes a flush beyond its rows. The links stay links (HDF5's object copy does not
+        follow external links unless asked to)."""
+        with h5py.File(self.path, "r") as old, h5py.File(tmp, "w") as f:
+            for k, v in old.attrs.items():
+                f.attrs[k] = v
+            for name in old.keys():
+                link = old.get(name, getlink=True)
+                if isinstance(link, h5py.ExternalLink):
+                    f[name] = h5py.ExternalLink(link.filename, link.path)
+                else:
+                    old.copy(old[name], f, name=name)
+
     def _write(self, tmp: str, with_checkpoint: bool, attrs: dict | None, output_seconds: float):
         """run.h5's copy at ``tmp``: the buffered rows appended, a link per new snapshot, the
         checkpoint's link, the attributes."""
         if self.pending_create is not None:
             self._create(tmp)
         else:
-            shutil.copyfile(self.path, tmp)
+            self._copy(tmp)
         with h5py.File(tmp, "r+") as f:
             for gname, cols in self.groups.items():
                 g = f.require_group(gname)

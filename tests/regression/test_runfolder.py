@@ -59,6 +59,31 @@ def test_a_flush_writes_only_what_is_new(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["checkpoint.h5", "run.h5", "snapshots"]
 
 
+def test_run_h5_holds_no_dead_space(tmp_path):
+    """Each flush rewrites run.h5's attributes and links: rewritten object by object it keeps
+    no dead space, so from flush 10 to flush 40 (one row of two groups each, within their first
+    256-row chunk, and three more snapshot links) it grows by the links alone: less than 1 kB
+    in all. (A byte copy edited in place grew by about 4.3 kB a flush here, and its size
+    estimate, output/space.py, fell behind on long runs.)"""
+    path = str(tmp_path / "run.h5")
+    w = runfile.RunWriter(path, dict(scene="x" * 3000))
+    sizes = []
+    for i in range(40):
+        w.add_row("series", dict(time=0.001 * i, momentum=np.ones(3), kinetic_energy=1.0))
+        w.add_row("intruder", dict(time=0.001 * i, position=np.ones(3)))
+        if i % 10 == 0:
+            w.add_snapshot(i, 0.001 * i, {"particles": {"position": np.zeros((10, 3))}})
+        w.flush(dict(step=np.int64(i), time=np.float64(0.001 * i), x=np.zeros((10, 3))),
+                dict(status="running", steps=i, sim_time=0.001 * i, wall_seconds=float(i)))
+        sizes.append(os.path.getsize(path))
+    assert 0 <= sizes[39] - sizes[9] < 1024, sizes
+    with h5py.File(path, "r") as f:
+        assert len(f["series/time"]) == 40 and f.attrs["scene"] == "x" * 3000
+        assert sorted(f["snapshots"]) == ["000000", "000010", "000020", "000030"]
+        assert f["snapshots/000030/particles/position"].shape == (10, 3)
+        assert int(f["checkpoint/step"][()]) == 39
+
+
 WRITER = r"""
 import os, sys
 import numpy as np
