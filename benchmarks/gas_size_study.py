@@ -79,13 +79,13 @@ def run(out: Path, sizes, jobs: int, log=print) -> int:
         if action == "skip":
             continue
         where.mkdir(parents=True, exist_ok=True)
-        log(f"{size} {kind} v0 = {v0:g}: {action}" + (f" ({note})" if note else ""))
+        log(f"{size} {kind} v0 = {v0:.7g}: {action}" + (f" ({note})" if note else ""))
         tasks.append(dict(index=i, scene=str(scene(size, kind)), folder=str(where.resolve()), overrides=over,
                           action=action, arch="cpu", threads=threads, cwd=str(ROOT)))
 
     def report(res):
         p = points(sizes)[res["index"]]
-        log(f"{p[0]} {p[1]} v0 = {p[2]:g}: exit {res['returncode']} after {res['seconds']:.0f} s"
+        log(f"{p[0]} {p[1]} v0 = {p[2]:.7g}: exit {res['returncode']} after {res['seconds']:.0f} s"
             + (f" ({res['message']})" if res.get("message") else ""))
 
     results = sweep.run_local(tasks, jobs, report)

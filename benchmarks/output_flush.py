@@ -1,12 +1,13 @@
 """Output cost: seconds of one RunWriter.flush against the bytes the run has on disk.
 
-    python -m benchmarks.output_flush [--beads 50000] [--flushes 20] [--repeats 3] [--slots 16]
+    python -m benchmarks.output_flush [--beads 50000] [--flushes 20] [--repeats 3]
                                       [--old edc997b] [--dir DIR] [--out DIR]
 
 A synthetic run without Taichi: each flush adds one series row, one snapshot of ``--beads`` beads
 (position, velocity, angular velocity, radius; f64) and writes a checkpoint of the same beads in
-the model's layout (x v w f t vp wp f_ext int_dt, radius mass, pid hist_n, hist_pid and hist_dt
-with ``--slots`` slots, wall_dt), as ``dpib run`` does at each checkpoint interval (by default the
+the model's layout (x v w f t vp wp f_ext, radius mass, pid hist_n, and the contact histories
+held as in the crater's checkpoint after the impact: 2.4 contacts a bead, a tenth of the beads
+at a wall, 300 on the intruder), as ``dpib run`` does at each checkpoint interval (by default the
 snapshot interval). The run is written ``--repeats`` times into fresh folders under ``--dir``
 (default the system's temporary folder); a flush's figure is the median over the repeats.
 
@@ -51,13 +52,16 @@ def folder_bytes(folder: str) -> int:
     return sum(os.path.getsize(os.path.join(d, f)) for d, _, files in os.walk(folder) for f in files)
 
 
-def payload(n: int, slots: int, rng):
+def payload(n: int, rng):
     snap = {"particles": dict(position=rng.random((n, 3)), velocity=rng.random((n, 3)),
                               angular_velocity=rng.random((n, 3)), radius=rng.random(n))}
-    ck = {k: rng.random((n, 3)) for k in ("x", "v", "w", "f", "t", "vp", "wp", "f_ext", "int_dt")}
+    ck = {k: rng.random((n, 3)) for k in ("x", "v", "w", "f", "t", "vp", "wp", "f_ext")}
+    held, walls, on = int(2.4 * n), n // 10, 300  # the crater's checkpoint after the impact
     ck.update(radius=rng.random(n), mass=rng.random(n), pid=np.arange(n, dtype=np.int32),
-              hist_n=np.zeros(n, np.int32), hist_pid=np.full((n, slots), -1, np.int32),
-              hist_dt=rng.random((n, slots, 3)), wall_dt=np.zeros((n, 6, 3)), step=np.int64(0),
+              hist_n=np.zeros(n, np.int32), hist_pid_held=np.zeros(held, np.int32),
+              hist_dt_held=rng.random((held, 3)), wall_held=np.zeros((walls, 2), np.int32),
+              wall_dt_held=rng.random((walls, 3)), int_held=np.arange(on, dtype=np.int32),
+              int_dt_held=rng.random((on, 3)), step=np.int64(0),
               time=np.float64(0.0), max_overlap=np.float64(0.0), n_escaped=np.int64(0))
     return snap, ck
 
@@ -85,7 +89,6 @@ def main(argv=None):
     ap.add_argument("--beads", type=int, default=50000)
     ap.add_argument("--flushes", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--slots", type=int, default=16)
     ap.add_argument("--old", default="edc997b", help="commit of the writer to compare with; none: skip")
     ap.add_argument("--dir", default=None, help="folder for the runs' files (default: the temporary folder)")
     ap.add_argument("--out", default=None, help="folder of the results page (default benchmarks/results)")
@@ -95,7 +98,7 @@ def main(argv=None):
     writers = {"new": RunWriter}
     if a.old != "none":
         writers["old"] = old_writer(a.old)
-    snap, ck = payload(a.beads, a.slots, np.random.default_rng(1))
+    snap, ck = payload(a.beads, np.random.default_rng(1))
     base = tempfile.mkdtemp(prefix="dpib-output-flush.", dir=a.dir)
     fs = subprocess.run(["findmnt", "-n", "-o", "FSTYPE", "-T", base], capture_output=True, text=True,
                         check=False).stdout.strip() or "?"
@@ -124,7 +127,7 @@ def main(argv=None):
     ck_mib = sum(np.asarray(v).nbytes for v in ck.values()) / 2**20
     total = {k: sum(med[k]) for k in writers}
     body = (f"{a.beads:,} beads a snapshot ({snap_mib:.1f} MiB), a checkpoint of {ck_mib:.1f} MiB "
-            f"({a.slots} history slots) at every flush, {a.flushes} flushes, median of {a.repeats} runs; "
+            f"(the crater's histories) at every flush, {a.flushes} flushes, median of {a.repeats} runs; "
             f"files on {fs}. \"new\": this checkout's writer (snapshot files, checkpoint file, run.h5 of "
             "rows and links); \"old\": the writer of " + (f"{a.old} (one run.h5, copied at every flush)"
                                                         if "old" in writers else "- (not run)") + ".\n\n"

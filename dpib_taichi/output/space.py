@@ -11,17 +11,25 @@ Estimate (bytes), from the scene's schedules (scene.derived) and its sizes, of t
                                                            components per gas cell; H =
                                                            SNAPSHOT_HEADERS, the HDF5 superblock and
                                                            object headers of a snapshot file)
-    run.h5     = ceil(rows / C) C * 48 * 8                (/series and /intruder: at most 48 columns
-                                                           of 8 bytes a row, in chunks of C =
-                                                           SERIES_CHUNK rows)
+    run.h5     = ceil(rows / C) C (96 + 88 g + 184 i)     (/series and /intruder: the bytes of their
+                                                           rows, in chunks of C = SERIES_CHUNK rows;
+                                                           g = 1 with gas, i = 1 with an intruder)
                + FILE_HEADERS + snapshots * LINK_BYTES    (root attributes: the scene and the derived
                                                            quantities; the series' object headers; a
                                                            link per snapshot)
-    checkpoint = n (5 r + (36 + 3 S + 3 g + 3 i) l)       (x radius mass (real); v w f t vp wp,
-                 + n (8 + 4 S)                             wall_dt (6 walls), hist_dt (S slots), f_ext
-                                                           (g = 1 with gas), int_dt (i = 1 with an
-                                                           intruder) (low); pid, hist_n, hist_pid)
-               + 6 c_gas r + CHECKPOINT_HEADERS           (its gas fields; its file's headers)
+    checkpoint = n (5 r + (18 + 3 g) l) + 8 n            (x radius mass (real); v w f t vp wp, f_ext
+                                                           (low); pid, hist_n)
+               + (4 + 3 l) min(S, HELD_PER_BEAD) n        (the contact histories held, each by its
+                                                           owner: a partner id and a displacement)
+               + (8 + 3 l) n_wall + i (4 + 3 l) n_int     (the bead-wall and bead-intruder histories
+                                                           held: beads within d of a wall face,
+                                                           n_wall = n min(1, sum over the wall faces of
+                                                           d / L, the bed's depth for z-), and at most
+                                                           n_int = 4 ((D + d) / d)^2 beads on the
+                                                           intruder (i = 1 with one))
+               + 6 c_gas r                                (its gas fields)
+               + 4 kB + 512 (19 + 7 g + 19 i)             (its file's headers: the superblock, one per
+                                                           dataset)
     run folder = snapshots + run.h5 + checkpoint
     peak       = run folder + checkpoint + run.h5         (a flush writes a new checkpoint and a copy of
                                                            run.h5 beside the old ones, then renames)
@@ -35,6 +43,7 @@ alike. The free space is statvfs's f_bavail * f_frsize (what an unprivileged pro
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 
@@ -42,10 +51,17 @@ from ..errors import UsageError
 
 MiB = 2 ** 20
 SNAPSHOT_HEADERS = 12 * 1024  # bytes of HDF5 metadata of one snapshot file (2-3 groups, 4-9 datasets)
-FILE_HEADERS = 64 * 1024  # bytes of run.h5's root attributes and the series' object headers
+FILE_HEADERS = 48 * 1024  # bytes of run.h5's root attributes and the series' object headers (measured: 40 kB)
 LINK_BYTES = 256  # bytes of run.h5 per snapshot link (the link message and its share of the group)
-CHECKPOINT_HEADERS = 32 * 1024  # bytes of the checkpoint file's superblock and object headers (<= 50 datasets)
+# bytes of the checkpoint file's superblock, and of each dataset's object header (measured: 12.3 kB
+# for 19 datasets, 22 kB for 42)
+CHECKPOINT_HEADERS, DATASET_HEADER = 4 * 1024, 512
 SERIES_CHUNK = 256  # rows per chunk of a series dataset (output/runfile.py writes them so)
+# contacts held per bead in the checkpoint, each by its owner: half the coordination number of a
+# jammed frictional packing (4.5 to 6) (measured: 1.9 in a settled bed, 2.4 after the crater impact)
+HELD_PER_BEAD = 3
+# bytes of a row of /series (DEM), what the gas adds to it, and a row of /intruder (measured)
+ROW_BYTES, ROW_BYTES_GAS, ROW_BYTES_INTRUDER = 96, 88, 184
 
 
 SNAPSHOTS = "snapshots"  # the folder of the snapshot files, beside run.h5
@@ -80,6 +96,31 @@ def _scheduled(end_steps: int, every: int) -> int:
     return end_steps // every + 1 + (1 if end_steps % every else 0)
 
 
+def _beads_at_walls(scene, n: int) -> int:
+    """Beads within a mean diameter of a wall face (module docstring): n times the sum over the
+    wall faces of d / L (the box's side, or for z- the depth of the beads packed at a solid
+    fraction 0.6 over the floor), at most n."""
+    if n == 0:
+        return 0
+    d, dd = scene.data, scene.derived
+    dm = float(dd["d_mean"])
+    L = [float(x) for x in d["domain"]["size"]]
+    depth = min(L[2], n * math.pi / 6.0 * dm ** 3 / (0.6 * L[0] * L[1]))
+    share = 0.0
+    for face in d["domain"]["walls"]:
+        share += dm / (depth if face == "z-" else L["xyz".index(face[0])])
+    return int(math.ceil(n * min(1.0, share)))
+
+
+def _beads_on_intruder(scene, n: int) -> int:
+    """At most 4 ((D + d) / d)^2 beads touch the intruder (discs of diameter d on a sphere of
+    diameter D + d, packed at most at the density of the plane), at most n."""
+    if "intruder" not in scene.data or n == 0:
+        return 0
+    dm, D = float(scene.derived["d_mean"]), float(scene.data["intruder"]["diameter"])
+    return min(n, int(math.ceil(4.0 * ((D + dm) / dm) ** 2)))
+
+
 def output_bytes(scene) -> dict:
     """{'snapshots', 'run_h5', 'checkpoint', 'run_file' (the run folder), 'peak', 'frames', 'total'}:
     the estimate of the module docstring (bytes); total = peak + frames (with the video)."""
@@ -101,9 +142,10 @@ def output_bytes(scene) -> dict:
     g, i = int("fluid" in d), int("intruder" in d)
     rows = -(-rows // SERIES_CHUNK) * SERIES_CHUNK
     snapshots = snaps * ((4 * n + 5 * cells) * r + 6 * n * lo + SNAPSHOT_HEADERS)
-    run_h5 = rows * 48 * 8 + FILE_HEADERS + snaps * LINK_BYTES
-    checkpoint = (n * (5 * r + (36 + 3 * S + 3 * g + 3 * i) * lo) + n * (8 + 4 * S) + 6 * cells * r
-                  + CHECKPOINT_HEADERS)
+    run_h5 = rows * (ROW_BYTES + ROW_BYTES_GAS * g + ROW_BYTES_INTRUDER * i) + FILE_HEADERS + snaps * LINK_BYTES
+    checkpoint = (n * (5 * r + (18 + 3 * g) * lo) + 8 * n + (4 + 3 * lo) * min(S, HELD_PER_BEAD) * n
+                  + (8 + 3 * lo) * _beads_at_walls(scene, n) + i * (4 + 3 * lo) * _beads_on_intruder(scene, n)
+                  + 6 * cells * r + CHECKPOINT_HEADERS + DATASET_HEADER * (19 + 7 * g + 19 * i))
     run_file = snapshots + run_h5 + checkpoint
     peak = run_file + checkpoint + run_h5
     frames = 0

@@ -38,7 +38,7 @@ for fused in (False, True):
     assert m.step_index == steps
     st = m.state()
     runs.append((m.dem.builds - b0, {k: st[k] for k in ("x", "v", "w", "f", "t", "vp", "wp", "f_ext",
-                                                        "hist_dt", "gas_u", "gas_w", "gas_p", "gas_eps")}))
+                                                        "hist_dt_held", "gas_u", "gas_w", "gas_p", "gas_eps")}))
 (b_step, a), (b_fused, b) = runs
 assert b_step == b_fused >= 2, (b_step, b_fused)
 for k in a:

@@ -156,10 +156,12 @@ def test_a_write_failure_is_a_run_failure_with_the_reason_and_the_run_file_resum
     with its last checkpoint, and --resume (without the limit) finishes the run. No file of the run
     folder grows past its first flush but run.h5 (rows), so the limit is set for a resume, between
     run.h5's size and the checkpoint file's: the resume's first flush (run.h5 alone) passes, its
-    first checkpoint does not."""
+    first checkpoint does not. (1,200 beads in a box twice as wide: a checkpoint of 300 beads,
+    the contact histories stored only where held, is about as small as run.h5.)"""
     out = tmp_path / "full"
     args = ["run", str(scene_file), "--out", str(out), "--threads", "1", "--quiet",
-            "--set", "output.snapshot_interval=0.001"]
+            "--set", "output.snapshot_interval=0.001", "--set", "particles.count=1200",
+            "--set", "domain.size=[0.008, 0.008, 0.008]"]
     dpib(*args, "--set", "time.end=0.005")
     small, ck_size = (out / "run.h5").stat().st_size, (out / "checkpoint.h5").stat().st_size
     limit = (small + ck_size) // 2

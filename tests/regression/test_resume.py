@@ -97,7 +97,7 @@ def test_resume_under_mixed_precision_equals_uninterrupted(scene_file, tmp_path)
         assert np.array_equal(series[k], ref_series[k]), k
     for k in ref_ck:
         assert np.array_equal(ck[k], ref_ck[k]) and ck[k].dtype == ref_ck[k].dtype, k
-    assert {ck[k].dtype for k in ("v", "w", "vp", "wp", "f", "t", "hist_dt", "wall_dt")} == {np.dtype(np.float32)}
+    assert {ck[k].dtype for k in ("v", "w", "vp", "wp", "f", "t", "hist_dt_held", "wall_dt_held")} == {np.dtype(np.float32)}
     assert {ck[k].dtype for k in ("x", "radius", "mass")} == {np.dtype(np.float64)}
 
 
@@ -132,7 +132,7 @@ def test_sigkill_leaves_readable_file_and_resume_completes(scene_file, reference
              "--set", "output.checkpoint_interval=0.001")
         series, ck, _, status = read_all(out / "run.h5")
         assert status == "finished"
-        for k in ("x", "v", "w", "hist_dt", "hist_pid"):
+        for k in ("x", "v", "w", "hist_n", "hist_dt_held", "hist_pid_held"):
             assert np.array_equal(ck[k], reference[1][k]), k
         for k in reference[0]:
             assert np.array_equal(series[k], reference[0][k]), k

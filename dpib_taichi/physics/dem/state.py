@@ -90,8 +90,12 @@ class BeadState:
         return out
 
     def state(self) -> dict:
-        """Everything needed to resume bit for bit (memory order kept; the history by pid:
-        contact slots per owner, wall and intruder history per bead)."""
+        """Everything needed to resume bit for bit (memory order kept), the contact histories
+        only where they are held: the slots in use of each owner (hist_n[p] of them, owner by
+        owner, slot by slot: hist_pid_held, hist_dt_held), and the (pid, wall) pairs and pids
+        with a nonzero wall or intruder history (wall_held, wall_dt_held, int_held, int_dt_held).
+        A slot past hist_n and a zero history are what set_state restores them as, and no kernel
+        reads the one or tells the other from an absent contact."""
         self.sync_history()
         n = self.n[None]
         pid = self.pid.to_numpy()[:n]
@@ -101,17 +105,24 @@ class BeadState:
             out[pid] = a
             return out
 
+        hist_n = self.hist_n.to_numpy()[:n]
+        used = np.arange(self.slots)[None, :] < hist_n[:, None]
+        wall_dt = by_pid(self.wall_dt.to_numpy()[:n])
+        wall_held = np.any(wall_dt != 0.0, axis=2)
         st = dict(x=self.x.to_numpy()[:n], v=self.v.to_numpy()[:n], w=self.w.to_numpy()[:n],
                   f=self.f.to_numpy()[:n], t=self.t.to_numpy()[:n], radius=self.radius.to_numpy()[:n],
-                  mass=self.mass.to_numpy()[:n], pid=self.pid.to_numpy()[:n],
-                  hist_n=self.hist_n.to_numpy()[:n], hist_pid=self.hist_pid.to_numpy()[:n],
-                  hist_dt=self.hist_dt.to_numpy()[:n], wall_dt=by_pid(self.wall_dt.to_numpy()[:n]),
+                  mass=self.mass.to_numpy()[:n], pid=pid, hist_n=hist_n,
+                  hist_pid_held=self.hist_pid.to_numpy()[:n][used], hist_dt_held=self.hist_dt.to_numpy()[:n][used],
+                  wall_held=np.argwhere(wall_held).astype(np.int32), wall_dt_held=wall_dt[wall_held],
                   vp=self.vp.to_numpy()[:n], wp=self.wp.to_numpy()[:n],
                   max_overlap=np.float64(self.max_overlap[None]), n_escaped=np.int64(self.n_escaped[None]))
         if self.has_ext:
             st["f_ext"] = self.f_ext.to_numpy()[:n]
         if self.body is not None:
-            st["int_dt"] = by_pid(self.int_dt.to_numpy()[:n])
+            int_dt = by_pid(self.int_dt.to_numpy()[:n])
+            int_held = np.any(int_dt != 0.0, axis=1)
+            st["int_held"] = np.flatnonzero(int_held).astype(np.int32)
+            st["int_dt_held"] = int_dt[int_held]
             st["int_wall_dt"] = self.int_wall_dt.to_numpy()
             st["int_overlap"] = np.float64(self.int_overlap[None])
             for k, v in self.body.checkpoint().items():
@@ -130,14 +141,23 @@ class BeadState:
 
         put(self.f, padded(st["f"]))
         put(self.t, padded(st["t"]))
-        put(self.hist_n, padded(st["hist_n"]))
-        S = st["hist_pid"].shape[1]
-        if S != self.slots:
-            raise ValueError(f"checkpoint has {S} history slots, this model {self.slots}")
-        put(self.hist_pid, padded(np.asarray(st["hist_pid"], dtype=np.int32), -1))
-        put(self.hist_dt, padded(st["hist_dt"]))
+        hist_n = np.asarray(st["hist_n"], dtype=np.int32)
+        if n and int(hist_n.max()) > self.slots:
+            raise ValueError(f"checkpoint holds {int(hist_n.max())} contacts of one bead, this model has "
+                             f"{self.slots} history slots")
+        put(self.hist_n, padded(hist_n))
+        used = np.arange(self.slots)[None, :] < hist_n[:, None]
+        hist_pid = np.full((n, self.slots), -1, dtype=np.int32)
+        hist_pid[used] = st["hist_pid_held"]
+        hist_dt = np.zeros((n, self.slots, 3), dtype=st["hist_dt_held"].dtype)
+        hist_dt[used] = st["hist_dt_held"]
+        put(self.hist_pid, padded(hist_pid, -1))
+        put(self.hist_dt, padded(hist_dt))
         pid = np.asarray(st["pid"])
-        wall_dt = st["wall_dt"][pid]  # by pid in the checkpoint, by memory index here
+        held = np.asarray(st["wall_held"]).reshape(-1, 2)
+        wall_by_pid = np.zeros((n, 6, 3), dtype=st["wall_dt_held"].dtype)
+        wall_by_pid[held[:, 0], held[:, 1]] = st["wall_dt_held"]
+        wall_dt = wall_by_pid[pid]  # by pid in the checkpoint, by memory index here
         put(self.wall_dt, padded(wall_dt))
         held = np.any(wall_dt != 0.0, axis=2)  # (n, 6): which walls hold history
         put(self.wall_mask, padded((held * (1 << np.arange(6))).sum(axis=1).astype(np.int32)))
@@ -148,7 +168,9 @@ class BeadState:
         if self.has_ext:
             put(self.f_ext, padded(st["f_ext"]))
         if self.body is not None:
-            put(self.int_dt, padded(st["int_dt"][pid]))
+            int_dt = np.zeros((n, 3), dtype=st["int_dt_held"].dtype)
+            int_dt[np.asarray(st["int_held"])] = st["int_dt_held"]
+            put(self.int_dt, padded(int_dt[pid]))
             put(self.int_wall_dt, st["int_wall_dt"])
             self.int_overlap[None] = float(st["int_overlap"])
             self.body.restore({k[len("intruder_"):]: v for k, v in st.items() if k.startswith("intruder_")})
