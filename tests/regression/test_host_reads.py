@@ -97,3 +97,38 @@ def test_reads_per_guard_and_row(monkeypatch, sim):
     reads = Reads(monkeypatch)
     assert reads(sim.guard) <= 4
     assert reads(lambda: (sim.series_row(), sim.intruder_row())) <= 6
+
+
+def test_reads_per_pressure_solve_on_the_per_kernel_path(monkeypatch):
+    """The per-kernel pressure solve (a GPU's, or a CPU grid too large for the one-launch solve;
+    here a 16^3 grid with a parallel fine level, whole_solve off) reads the device at most 4
+    times a solve once the iteration count is steady (the diagonal's check with the rhs and
+    warm-start norms, the check after the predicted count, at most one more, the true residual),
+    where checking every two iterations reads 1 + k/2 + 1 times (5 here, 6 before the diagonal
+    check joined the norms' read). Reference for the answer: each solve still meets its
+    tolerance on the true residual, in no more iterations than one checked every iteration
+    needs plus one."""
+    import numpy as np
+
+    from dpib_taichi.physics.fluid.pressure import PressureSolver
+    from tests.validation.test_poisson import TOP_DIRICHLET, manufactured
+
+    h, a, b, _ = manufactured(16)
+    s = PressureSolver((16, 16, 16), h, bc=TOP_DIRICHLET, method="mgpcg", whole_solve=False, serial_below=64)
+    assert not s._whole and not s._levels[0].serial
+    for f, v in zip((s.a_x, s.a_y, s.a_z), a):
+        f.from_numpy(v)
+    reads = Reads(monkeypatch)
+    s.b.from_numpy(b)
+    s.solve(tol=1e-8, max_iter=200)
+    counts = []
+    for k in range(1, 9):  # a slowly changing rhs, warm started: a flow step's sequence of solves
+        bk = b * (1.0 + 0.02 * k) + 0.01 * k * np.sin(np.arange(b.size)).reshape(b.shape)
+        p0 = s.p.to_numpy()
+        s.b.from_numpy(bk)
+        n = reads(lambda: counts.append(s.solve(tol=1e-8, max_iter=200)))
+        s.p.from_numpy(p0)
+        each = s.solve(tol=1e-8, max_iter=200, check_every=1)  # the same solve, checked every iteration
+        assert counts[-1][1] <= 1e-8 and counts[-1][0] <= each[0] + 1, (k, counts[-1], each)
+        if k >= 3:
+            assert n <= 4, (k, n, counts)

@@ -17,7 +17,14 @@ and ``b`` and reads ``p``. ``solve`` reads ``a_*`` (by default on every call; wi
 construction method (``"mgpcg"`` only if the solver was built with it, since only then are the
 coarse levels allocated). Convergence is checked every ``check_every`` iterations (defaults:
 jacobi 100, cg 10, mgpcg 2) on the recursive residual, and the returned residual is the true one
-of the returned ``p``; CG restarts from the true residual when the two disagree. If
+of the returned ``p``; CG restarts from the true residual when the two disagree. With the default
+``check_every`` a solve whose fine level is parallel (the per-kernel path on a GPU or a large
+CPU grid) first checks after the iterations the last solve took (one less when that solve met
+its own guess), then every iteration (cg: every 2): where the count holds steady from one flow
+step to the next, a solve reads the device three times (the norms of the rhs and of the warm
+start's residual, one check, the true residual), not once every two iterations. (That path's
+reductions are float atomics, so its iterates are not bit-reproducible anyway; a serial fine
+level, deterministic, keeps the fixed schedule, which a resume repeats.) If
 ``rel_res > tol`` after ``max_iter`` iterations, ``p`` holds the last iterate and
 :class:`SolverNotConverged` is raised.
 
@@ -216,6 +223,7 @@ class PressureSolver:
                 self._F, self._X, self._DIAG, self._TX, self._TY, self._TZ = (
                     ti.ndarray(float, (1,)) for _ in range(6))
         self._coeffs_valid = False
+        self._predicted = {}  # method: the per-kernel path's first check (iterations), from the last solve
 
     def _pack_arrays(self, levels):
         """meta (offsets, shapes, ratios) and the flat arrays of the packed serial levels."""
@@ -261,13 +269,19 @@ class PressureSolver:
         if method == "mgpcg" and self.method != "mgpcg":
             raise ValueError("method='mgpcg' needs a solver built with method='mgpcg' "
                              "(the coarse levels are allocated at construction)")
+        predicted = None
         if check_every is None:
             check_every = {"jacobi": 100, "cg": 10, "mgpcg": 2}[method]
+            if not self._levels[0].serial:  # (a serial fine level keeps its fixed schedule: below)
+                predicted = self._predicted.get(method)  # the per-kernel path's first check
+                if predicted is not None:
+                    check_every = {"jacobi": 100, "cg": 2, "mgpcg": 1}[method]
         check_every = max(1, int(check_every))
         if self._whole and method != "jacobi":
             return self._solve_whole(tol, max_iter, check_every, method)
-        if not (self._coeffs_valid and self.reuse_coefficients):
-            self._prepare_coefficients()
+        fresh = not (self._coeffs_valid and self.reuse_coefficients)
+        if fresh:
+            self._prepare_coefficients(check=False)  # checked below, in the same read as the norms
         lev = self._levels[0]
         ser = lev.serial
         g = [self.bc[face][1] for face in FACES]
@@ -276,22 +290,35 @@ class PressureSolver:
             _mean_zero(self._scal, self._f, ser)
             _mean_zero(self._scal, self._x, ser)
         _norm2(self._f, _FF, self._scal, ser)
-        ff = float(self._scal.to_numpy()[_FF])
+        _residual(self._f, self._x, lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._r, self._scal, ser)
+        sc = self._scal.to_numpy()  # the diagonal's check, ||f||^2 and the warm start's ||r||^2 in one read
+        if fresh:
+            if not (sc[_DMIN] > 0.0 and math.isfinite(sc[_SUM])):
+                raise self._bad_diag(sc)
+            self._coeffs_valid = True
+        ff = float(sc[_FF])
         if ff == 0.0 or not math.isfinite(ff):
             if not math.isfinite(ff):
                 raise SolverNotConverged(method, 0, float("nan"), tol)
             _fill(0.0, self._x)
             _store_p(self._x, self.p)
             return 0, 0.0
+        rel0 = math.sqrt(max(float(sc[_RR]), 0.0) / ff)
         if method == "jacobi":
-            iters, rel = self._solve_jacobi(tol, max_iter, check_every, ff)
+            iters, rel = self._solve_jacobi(tol, max_iter, check_every, ff, rel0)
         else:
-            iters, rel = self._solve_cg(tol, max_iter, check_every, ff, method == "mgpcg")
+            iters, rel = self._solve_cg(tol, max_iter, check_every, ff, method == "mgpcg", rel0,
+                                        predicted)
         if self.singular:
             _mean_zero(self._scal, self._x, ser)
         _store_p(self._x, self.p)
         if not (rel <= tol):
+            self._predicted.pop(method, None)
             raise SolverNotConverged(method, iters, rel, tol)
+        if method != "jacobi" and not lev.serial:
+            # the next solve's first check: this one's count, one less when this one converged at
+            # its predicted first check (so the prediction follows a count that falls)
+            self._predicted[method] = max(1, iters - 1 if iters == predicted else iters)
         return iters, rel
 
     # ------------------------------------------------------------------ internals
@@ -333,7 +360,9 @@ class PressureSolver:
             raise SolverNotConverged(method, iters, rel, tol)
         return iters, rel
 
-    def _prepare_coefficients(self):
+    def _prepare_coefficients(self, check: bool = True):
+        """Level 0's coefficients and diagonal, the coarse levels; the diagonal's check into
+        _scal, read and raised on here unless check is False (the caller reads it then)."""
         lev = self._levels[0]
         self._load_level0_coeffs()
         _build_diag(lev.Tx, lev.Ty, lev.Tz, lev.diag, lev.serial)
@@ -348,6 +377,8 @@ class PressureSolver:
             _mg_serial_coarsen(self._meta, self._nfused, 1.0 / self.mg_scale, self._TX, self._TY,
                                self._TZ, self._DIAG)
         _diag_check(lev.diag, self._scal, lev.serial)
+        if not check:
+            return
         sc = self._scal.to_numpy()
         if not (sc[_DMIN] > 0.0 and math.isfinite(sc[_SUM])):
             raise self._bad_diag(sc)
@@ -360,10 +391,9 @@ class PressureSolver:
                   lev.serial)
         return math.sqrt(max(float(self._scal.to_numpy()[_RR]), 0.0) / ff)
 
-    def _solve_jacobi(self, tol, max_iter, check_every, ff):
+    def _solve_jacobi(self, tol, max_iter, check_every, ff, rel):
         lev = self._levels[0]
         it = 0
-        rel = self._true_residual(ff)
         while rel > tol and it < max_iter:
             n = min(check_every, max_iter - it)
             for _ in range((n + 1) // 2):  # two sweeps per launch
@@ -377,18 +407,22 @@ class PressureSolver:
                 break
         return it, rel
 
-    def _solve_cg(self, tol, max_iter, check_every, ff, mg):
+    def _solve_cg(self, tol, max_iter, check_every, ff, mg, rel, predicted=None):
+        """CG (mg: MG-preconditioned) from r = f - L x (rel its norm over ||f||). The recursive
+        residual is read every check_every iterations, the first time after ``predicted`` (the
+        per-kernel path's guess from the last solve: one read where the count holds steady)."""
         lev = self._levels[0]
         proj = self.singular
         it = 0
-        rel = self._true_residual(ff)  # r = f - L x
+        block = predicted
         while rel > tol and it < max_iter:
             # (re)start CG from the current x (again only if the recursive residual drifted)
             if mg:
                 self._vcycle()
             _cg_direction(lev.diag, self._r, 1, not mg, proj, self._z, self._d, self._scal, lev.serial)
             while it < max_iter:
-                n = min(check_every, max_iter - it)
+                n = min(block or check_every, max_iter - it)
+                block = None
                 for _ in range(n):
                     _cg_step(lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._d, self._q, self._x,
                              self._r, self._scal, lev.serial)
