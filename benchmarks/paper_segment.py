@@ -1,0 +1,279 @@
+"""The paper's impact at full size on the CPU, for a short segment: 2.16 million beads.
+
+    python -m benchmarks.paper_segment [--steps 300] [--threads N] [--source BED_SCENE] [--out DIR]
+                                       [--results DIR] [--skip-small]
+
+1. **The bed** (no 0.7 s preparation here: that is GPU work). A prepared bed of 0.5 mm beads
+   (sigma 0.02 mm, the paper's; default the gas-size study's, scenes/study/gas_size/
+   bed_05mm.toml: 94,593 beads in 24 x 24 mm, 17.4 mm deep, solid fraction 0.628, taken from
+   the bed cache and prepared first if absent) is cut to its interior (the layer along its
+   walls and the rough top dropped) and tiled into the paper's 6 x 6 cm floor, in layers, with
+   a gap of one diameter between the copies so that no two beads overlap; the lowest 2,160,000
+   beads are kept (about 6.4 cm deep). The seams are planes of looser packing: a bed for
+   measuring the cost, not for physics. Written as ``DIR/bed.h5`` (the layout of ``dpib
+   prepare``'s bed).
+2. **The segment**: ``dpib run`` (runner.run_scene) of a scene that extends
+   scenes/paper/impact.toml with ``particles.from`` the tiled bed: gas (30 x 30 x 60 cells),
+   the 1 cm intruder at 1.16 m/s half a millimetre above the bed, output; ``--steps`` DEM steps
+   (several flow steps), a snapshot and a checkpoint at two thirds of them and at the end.
+3. **The same at 47,296 beads**: scenes/crater.toml (its cached bed) for ``--steps`` steps, the
+   reference of the cost per bead-step.
+
+Each run is a child process with Taichi's kernel profiler on (TI_KERNEL_PROFILER=1). Reported:
+the peak resident memory of the process (getrusage) against ``dpib check``'s estimate of the
+fields; the wall time by phase: the kernels grouped by the module that defines them (DEM forces
+and integration, neighbour lists and binning, reorder, guards and sums, gas-bead exchange, gas
+predictor and correction, pressure solve, immersed boundary, transfers to the host), the output
+(the run file's ``output_seconds``) and the host's share (the stepping wall time less the
+kernels and the output: Python, launches, reads); and the cost per bead-step. The table goes to
+DIR/paper_segment.md (default benchmarks/results).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import harness
+
+ROOT = harness.ROOT
+SOURCE = ROOT / "scenes" / "study" / "gas_size" / "bed_05mm.toml"
+BOX = (0.06, 0.06, 0.12)
+COUNT = 2_160_000
+PHASES = {  # module (under dpib_taichi/) -> phase
+    "physics/dem/forces.py": "DEM forces", "physics/dem/laws.py": "DEM forces",
+    "physics/dem/integration.py": "DEM integration", "physics/dem/lists.py": "lists and binning",
+    "physics/dem/cells.py": "lists and binning", "physics/dem/state.py": "reorder and state",
+    "physics/dem/guards.py": "guards and sums", "physics/intruder.py": "intruder",
+    "coupling/exchange.py": "gas-bead exchange", "coupling/ib.py": "immersed boundary",
+    "physics/fluid/flow.py": "gas predictor and correction",
+    "physics/fluid/pressure/": "pressure solve",
+}
+ORDER = ("DEM forces", "DEM integration", "lists and binning", "reorder and state", "guards and sums",
+         "intruder", "gas-bead exchange", "gas predictor and correction", "pressure solve",
+         "immersed boundary", "transfers to the host", "other kernels")
+
+
+# ----------------------------------------------------------------------------- the bed
+def tile_bed(source_bed: str, out: str, count: int = COUNT, box=BOX) -> dict:
+    """The tiled bed of the module docstring, written to ``out``; returns its report."""
+    import h5py
+
+    from dpib_taichi.analysis.bed import bed_report
+    from dpib_taichi.scene import toml_text
+    with h5py.File(source_bed, "r") as f:
+        g = f["snapshots/000000/particles"]
+        x, r = np.asarray(g["position"]), np.asarray(g["radius"])
+        src_box = [float(v) for v in toml_text.loads(str(f.attrs["scene"]))["domain"]["size"]]
+        height = float(f.attrs["bed_height"])
+    d = 2.0 * float(r.mean())
+    a, top = 1.5 * d, height - 1.5 * d  # the wall layer and the rough top cut off
+    keep = (x[:, 0] > a) & (x[:, 0] < src_box[0] - a) & (x[:, 1] > a) & (x[:, 1] < src_box[1] - a) & (x[:, 2] < top)
+    x, r = x[keep], r[keep]
+    x[:, :2] -= a
+    period = np.array([src_box[0] - 2 * a + d, src_box[1] - 2 * a + d, top + d])
+    nx, ny = (int(math.ceil(box[i] / period[i])) for i in range(2))
+    nz = int(math.ceil(count / (len(x) * nx * ny * 0.8))) + 1
+    xs, rs = [], []
+    for k in range(nz):
+        for j in range(ny):
+            for i in range(nx):
+                xs.append(x + period * np.array([i, j, k]))
+                rs.append(r)
+    X, R = np.concatenate(xs), np.concatenate(rs)
+    inside = np.all((X - R[:, None] > 1e-9) & (X + R[:, None] < np.array(box) - 1e-9), axis=1)
+    X, R = X[inside], R[inside]
+    order = np.argsort(X[:, 2], kind="stable")[:count]
+    X, R = X[order], R[order]
+    if len(X) < count:
+        raise SystemExit(f"paper_segment: the tiles hold {len(X)} beads, fewer than {count}")
+    rep = bed_report(X, R, list(box))
+    with h5py.File(out, "w") as f:
+        s = f.create_group("snapshots/000000")
+        s.attrs["time"] = 0.0
+        p = s.create_group("particles")
+        p.create_dataset("position", data=X)
+        p.create_dataset("velocity", data=np.zeros_like(X))
+        p.create_dataset("angular_velocity", data=np.zeros_like(X))
+        p.create_dataset("radius", data=R)
+        f.attrs["scene"] = (ROOT / "scenes" / "paper" / "impact_bed.toml").read_text()
+        f.attrs["source_run"] = f"tiled from {source_bed} by benchmarks/paper_segment.py"
+        for k in ("beads", "bed_height", "flatness", "solid_fraction"):
+            f.attrs[k] = rep[k]
+    return rep
+
+
+# ----------------------------------------------------------------------------- a run
+def kernel_phases() -> dict:
+    """{kernel function name: phase} from the package's sources (the @ti.kernel definitions)."""
+    out = {}
+    pkg = ROOT / "dpib_taichi"
+    for path in pkg.rglob("*.py"):
+        rel = str(path.relative_to(pkg))
+        phase = next((v for k, v in PHASES.items() if rel == k or (k.endswith("/") and rel.startswith(k))), None)
+        if phase is None:
+            continue
+        for m in re.finditer(r"@ti\.kernel\s*\n\s*def\s+(\w+)", path.read_text()):
+            out.setdefault(m.group(1), phase)
+    return out
+
+
+def child(scene: str, out: str, overrides: list, threads: int | None):
+    """One segment in this process (the kernel profiler is on by the environment); prints RESULT."""
+    import contextlib
+    import io
+
+    import h5py
+
+    from dpib_taichi.runner import run_scene
+    t0 = time.perf_counter()
+    path = run_scene(scene, out, overrides=overrides, threads=threads, force=True, quiet=True)
+    total = time.perf_counter() - t0
+    import taichi as ti
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        ti.profiler.print_kernel_profiler_info("count")
+    with h5py.File(path, "r") as f:
+        attrs = {k: f.attrs[k] for k in ("steps", "wall_seconds", "compile_seconds", "output_seconds",
+                                         "derived.memory_bytes", "derived.n_beads", "derived.n_sub")}
+    res = {k: float(v) for k, v in attrs.items()}
+    res.update(table=buf.getvalue(), process_s=total,
+               peak_rss=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+    print("RESULT " + json.dumps(res), flush=True)
+
+
+def profile_rows(table: str) -> list:
+    """(kernel name, total s) of each line of the profiler's table."""
+    rows = []
+    for ln in table.splitlines():
+        m = re.match(r"\[\s*[\d.]+%\s+([\d.]+)\s+s\s+\d+x\s*\|.*\]\s+(\S+)", ln.strip())
+        if m:
+            rows.append((m.group(2), float(m.group(1))))
+    return rows
+
+
+def phases(table: str) -> dict:
+    by_name = kernel_phases()
+    out = {}
+    for name, secs in profile_rows(table):
+        base = re.sub(r"_c\d+_\d+_kernel_\d+_\w+$", "", name)
+        if base.startswith(("ndarray_to_ext_arr", "tensor_to_ext_arr", "ext_arr_to", "snode_")):
+            phase = "transfers to the host"
+        else:
+            phase = by_name.get(base, "other kernels")
+        out[phase] = out.get(phase, 0.0) + secs
+    return out
+
+
+def run_child(scene: str, out: str, overrides: list, threads: int | None) -> dict:
+    code = ("import sys; from benchmarks.paper_segment import child; "
+            f"child({scene!r}, {out!r}, {overrides!r}, {threads!r})")
+    env = dict(os.environ, TI_KERNEL_PROFILER="1")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
+    if p.returncode != 0 or not lines:
+        raise SystemExit(f"paper_segment: the run of {scene} failed (exit {p.returncode}):\n{p.stdout[-3000:]}\n"
+                         f"{p.stderr[-3000:]}")
+    return json.loads(lines[-1][len("RESULT "):])
+
+
+# ----------------------------------------------------------------------------- main
+def segment_scene(folder: Path, bed: Path, steps: int) -> Path:
+    """A scene extending scenes/paper/impact.toml on the tiled bed, ``steps`` DEM steps long."""
+    from dpib_taichi.scene.load import load_scene
+    dt = load_scene(str(ROOT / "scenes" / "paper" / "impact.toml"), place=False).derived["dt"]
+    text = (f'# benchmarks/paper_segment.py: the paper\'s impact on a tiled bed, {steps} DEM steps\n'
+            f'extends = {str(ROOT / "scenes" / "paper" / "impact.toml")!r}\n'
+            'without = ["particles.prepare", "render"]\nname = "paper_segment"\n\n'
+            f'[domain]\nsize = {list(BOX)}\n\n[particles]\nfrom = {str(bed)!r}\ndensity = 2500.0\n\n'
+            f'[time]\nend = {steps * dt!r}\n\n'
+            f'[output]\nseries_interval = {10 * dt!r}\nsnapshot_interval = {(2 * steps // 3) * dt!r}\nplots = false\n')
+    path = folder / "segment.toml"
+    path.write_text(text)
+    return path
+
+
+def main(argv=None) -> int:
+    argv = harness.argv_of(argv)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--source", default=str(SOURCE), help="the bed scene tiled (0.5 mm beads)")
+    ap.add_argument("--out", default=str(harness.CACHE / "paper_segment"), help="working folder")
+    ap.add_argument("--results", default=None, help="the results folder (default benchmarks/results)")
+    ap.add_argument("--skip-small", action="store_true", help="no 47k run")
+    a = ap.parse_args(argv)
+    info = harness.machine()
+    work = Path(a.out).resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    from dpib_taichi.runner import ensure_bed
+    bed = work / "bed.h5"
+    if not bed.exists():
+        src = ensure_bed(a.source, threads=a.threads)
+        t0 = time.perf_counter()
+        rep = tile_bed(src, str(bed))
+        print(f"tiled bed: {rep['beads']} beads, surface at {rep['bed_height']:.4g} m, solid fraction "
+              f"{rep['solid_fraction']:.3f} ({time.perf_counter() - t0:.0f} s)")
+    scene = segment_scene(work, bed, a.steps)
+    runs = {}
+    if not a.skip_small:
+        from dpib_taichi.scene.load import load_scene
+        dt = load_scene(str(ROOT / "scenes" / "crater.toml"), place=False).derived["dt"]
+        runs["crater (47k)"] = run_child(str(ROOT / "scenes" / "crater.toml"), str(work / "crater"),
+                                         [f"time.end={a.steps * dt!r}", f"output.snapshot_interval={(2 * a.steps // 3) * dt!r}",
+                                          "output.plots=false"], a.threads)
+        print("crater done", flush=True)
+    runs["paper (2.16M)"] = run_child(str(scene), str(work / "segment"), [], a.threads)
+    header = ["phase"] + [f"{k}: s" for k in runs] + [f"{k}: ns / bead-step" for k in runs]
+    per = {}
+    for k, r in runs.items():
+        ph = phases(r["table"])
+        kern = sum(ph.values())
+        ph["output (flushes)"] = r["output_seconds"]
+        ph["host (Python, launches, reads)"] = max(0.0, r["wall_seconds"] - kern - r["output_seconds"])
+        per[k] = ph
+    names = [p for p in ORDER if any(p in v for v in per.values())] + ["output (flushes)", "host (Python, launches, reads)"]
+    rows = []
+    for p in names:
+        row = [p] + [harness.fmt(per[k].get(p, 0.0), ".2f") for k in runs]
+        row += [harness.fmt(1e9 * per[k].get(p, 0.0) / (r["derived.n_beads"] * r["steps"]), ".1f")
+                for k, r in runs.items()]
+        rows.append(row)
+    rows.append(["stepping wall time (first step excluded)"] + [harness.fmt(r["wall_seconds"], ".1f") for r in runs.values()]
+                + [harness.fmt(1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]), ".1f") for r in runs.values()])
+    mem = harness.markdown_table(
+        ["run", "beads", "steps", "flow steps", "first step s (compile)", "peak RSS (GiB)", "dpib check estimate (GiB)", "RSS / estimate"],
+        [[k, f"{int(r['derived.n_beads']):,}", int(r["steps"]), int(r["steps"] // r["derived.n_sub"]),
+          harness.fmt(r["compile_seconds"], ".1f"), harness.fmt(r["peak_rss"] / 2**30, ".2f"),
+          harness.fmt(r["derived.memory_bytes"] / 2**30, ".2f"), harness.fmt(r["peak_rss"] / r["derived.memory_bytes"], ".3f")]
+         for k, r in runs.items()])
+    body = ("The paper's impact (scenes/paper/impact.toml: gas on 30 x 30 x 60 cells, the 1 cm intruder at "
+            "1.16 m/s, output) on a tiled bed of 2.16 million 0.5 mm beads, for a segment of "
+            f"{a.steps} DEM steps with a snapshot and a checkpoint, against scenes/crater.toml (47,296 "
+            "1 mm beads, 16^3 cells) for as many steps. Phases: Taichi's kernel profiler, the kernels "
+            "grouped by the module that defines them; output: the run file's output_seconds; host: "
+            "the stepping wall time less both.\n\n" + mem + "\n" + harness.markdown_table(header, rows))
+    if len(runs) == 2:
+        small, big = (1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]) for r in runs.values())
+        body += (f"\nCost per bead-step at 2.16 M beads / at 47 k: {big / small:.2f} "
+                 f"({big:.1f} against {small:.1f} ns).\n")
+    cmd = harness.command("paper_segment", argv)
+    machine = harness.machine_line("x64", a.threads, "f64", info=info)
+    path = harness.write_section("paper_segment", f"x64, {a.steps} steps", body, cmd, machine,
+                                 "The paper's scene at full size on the CPU", out=a.results)
+    print(body)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
