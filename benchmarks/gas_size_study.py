@@ -174,7 +174,7 @@ def report(out: Path, results: Path, measured: str, argv, log=print) -> int:
                          fmt(1e3 * row["depth_change"], "+.2f"),
                          fmt(1e3 * row["t_stop_gas"], ".1f"), fmt(1e3 * row["t_stop_nogas"], ".1f"),
                          fmt(1e3 * row["t_stop_change"], "+.1f"),
-                         _spread(row), fmt(row["R_impulse"], ".3f")])
+                         _spread(row), fmt(row["R_impulse"], ".3f"), fmt(row["clearance"], ".2f")])
         if LABELS[s] in control:
             c, n = control[LABELS[s]]
             cr = ge.pair_row(3.0, c, n)
@@ -183,12 +183,13 @@ def report(out: Path, results: Path, measured: str, argv, log=print) -> int:
                          fmt(1e3 * (ge.stop_depth(c) - ge.stop_depth(n)), "+.2f"),
                          fmt(1e3 * c.k.t_stop, ".1f"), fmt(1e3 * n.k.t_stop, ".1f"),
                          fmt(1e3 * (c.k.t_stop - n.k.t_stop), "+.1f"),
-                         _spread(cr), fmt(cr["R_impulse"], ".3f")])
+                         _spread(cr), fmt(cr["R_impulse"], ".3f"), fmt(cr["clearance"], ".2f")])
         body.append(f"### {LABELS[s]}\n")
         body.append(harness.markdown_table(
             ["v0 (m/s)", "peak F_gas/F_contact (%)", "impulse F_gas/F_contact (%)", "depth gas (mm)",
              "depth no gas (mm)", "depth change (mm)", "t_stop gas (ms)", "t_stop no gas (ms)",
-             "t_stop change (ms)", "Fig. 11 ratio, median (10-90%)", "Fig. 11 impulse ratio"], rows))
+             "t_stop change (ms)", "Fig. 11 ratio, median (10-90%)", "Fig. 11 impulse ratio",
+             "floor clearance at the stop (D)"], rows))
     figs = [ge.figure_direct(direct, figdir / "direct_ratio.png"),
             ge.figure_total(total, figdir / "total_ratio.png", control=control),
             ge.figure_stop_depth(stop, figdir / "stop_depth.png"),

@@ -26,6 +26,7 @@
 #   BEADS_BIG  beads of the big bed (default 2160000), BIG_RELAX its relaxation steps (default
 #              4000), BIG_STEPS its timed steps (default 500)
 #   PROFILE_BEADS, PROFILE_STEPS  the coupled step profiled (default 47000 beads, 200 steps)
+#   SEG_COUNT, SEG_STEPS  the paper's scene on a tiled bed (default 2160000 beads, 300 DEM steps)
 #   GPU_TESTS  the test files run with DPIB_TEST_ARCH=GPU_ARCH (default: the list below)
 #
 # Stages, in order (cap in seconds, applied only with BUDGET_S): install 120 (only with WHEELS),
@@ -34,12 +35,14 @@
 # in f64, mixed and f32: cold and warm compile, Taichi's kernel profiler table), tests 300 (GPU_TESTS: pytest,
 # -n 4 when pytest-xdist is there, -v so that a run stopped early still lists what passed),
 # bigbed 300 (the BEADS_BIG lattice bed relaxed on the GPU, saved to benchmarks/.cache whole or
-# not at all, so that a rerun finds it), bigbench 600 (one timed run from that bed).
+# not at all, so that a rerun finds it), bigbench 600 (one timed run from that bed), segment 600
+# (benchmarks/paper_segment.py: scenes/paper/impact.toml on a tiled bed of SEG_COUNT beads with gas,
+# intruder and output, its phases by Taichi's kernel profiler, against the crater scene).
 # Exit status: 0 when every stage that ran passed, 1 otherwise, 2 when Taichi cannot start.
 #
 # A dry run on a machine without a GPU (checks this script, not the GPU):
 #   GPU_ARCH=cpu BEADS=4096 RELAX=500 STEPS=100 BEADS_BIG=20000 BIG_RELAX=200 BIG_STEPS=50 \
-#     PROFILE_BEADS=3000 PROFILE_STEPS=20 GPU_TESTS=tests/unit/test_ib_kernel.py \
+#     PROFILE_BEADS=3000 PROFILE_STEPS=20 SEG_COUNT=50000 SEG_STEPS=30 GPU_TESTS=tests/unit/test_ib_kernel.py \
 #     bash benchmarks/gpu.sh /tmp/gpu_dry
 set -u
 cd "$(dirname "$0")/.."
@@ -60,6 +63,8 @@ BIG_RELAX="${BIG_RELAX:-4000}"
 BIG_STEPS="${BIG_STEPS:-500}"
 PROFILE_BEADS="${PROFILE_BEADS:-47000}"
 PROFILE_STEPS="${PROFILE_STEPS:-200}"
+SEG_COUNT="${SEG_COUNT:-2160000}"
+SEG_STEPS="${SEG_STEPS:-300}"
 GPU_TESTS="${GPU_TESTS:-tests/validation/test_dem_collisions.py tests/validation/test_dem_conservation.py
   tests/unit/test_pair_lists.py tests/unit/test_tangent_plane.py tests/validation/test_exchange.py
   tests/validation/test_coupled_momentum.py tests/validation/test_poisson.py tests/validation/test_flow.py
@@ -80,6 +85,7 @@ finish() {
   { echo; echo "Used $(( $(date +%s) - T0 )) s, rc $RC."; echo
     [ -f "$OUT_DIR/dem_throughput.md" ] && { cat "$OUT_DIR/dem_throughput.md"; echo; }
     [ -f "$OUT_DIR/kernel_profile.md" ] && { cat "$OUT_DIR/kernel_profile.md"; echo; }
+    [ -f "$OUT_DIR/paper_segment.md" ] && { cat "$OUT_DIR/paper_segment.md"; echo; }
     echo '## tests'; echo
     if [ -s "$TLOG" ]; then
       echo "$(grep -c ' PASSED' "$TLOG") passed, $(grep -c ' FAILED' "$TLOG") failed, $(grep -c ' ERROR' "$TLOG") errors (gpu_tests.log)"
@@ -169,4 +175,9 @@ stage bigbed 300 "$PY" -m benchmarks.dem_throughput --prepare-only --arch "$ARCH
   --relax "$BIG_RELAX"
 stage bigbench 600 "$PY" -m benchmarks.dem_throughput --arch "$ARCH" --beads "$BEADS_BIG" --relax "$BIG_RELAX" \
   --steps "$BIG_STEPS" --repeat 1 --split-steps 10 --no-lammps --out "$OUT_DIR"
+
+# the paper's scene end to end (gas, intruder, output) on a tiled bed: its first run prepares
+# scenes/study/gas_size/bed_05mm.toml (94,593 beads) into the bed cache to tile from
+stage segment 600 "$PY" -m benchmarks.paper_segment --arch "$ARCH" --count "$SEG_COUNT" --steps "$SEG_STEPS" \
+  --out "$OUT_DIR/segment_work" --results "$OUT_DIR"
 exit $RC

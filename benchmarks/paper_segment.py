@@ -1,7 +1,7 @@
 """The paper's impact at full size on the CPU, for a short segment: 2.16 million beads.
 
-    python -m benchmarks.paper_segment [--steps 300] [--threads N] [--source BED_SCENE] [--out DIR]
-                                       [--results DIR] [--skip-small]
+    python -m benchmarks.paper_segment [--steps 300] [--arch cpu] [--threads N] [--count 2160000]
+                                       [--source BED_SCENE] [--out DIR] [--results DIR] [--skip-small]
 
 1. **The bed** (no 0.7 s preparation here: that is GPU work). A prepared bed of 0.5 mm beads
    (sigma 0.02 mm, the paper's; default the gas-size study's, scenes/study/gas_size/
@@ -9,8 +9,8 @@
    the bed cache and prepared first if absent) is cut to its interior (the layer along its
    walls and the rough top dropped) and tiled into the paper's 6 x 6 cm floor, in layers, with
    a gap of one diameter between the copies so that no two beads overlap; the lowest 2,160,000
-   beads are kept (about 6.4 cm deep). The seams are planes of looser packing: a bed for
-   measuring the cost, not for physics. Written as ``DIR/bed.h5`` (the layout of ``dpib
+   beads (``--count``) are kept (6.9 cm deep: the seams lower the mean solid fraction). The seams are planes of looser packing: a bed for
+   measuring the cost, not for physics. Written as ``DIR/bed_COUNT.h5`` (the layout of ``dpib
    prepare``'s bed).
 2. **The segment**: ``dpib run`` (runner.run_scene) of a scene that extends
    scenes/paper/impact.toml with ``particles.from`` the tiled bed: gas (30 x 30 x 60 cells),
@@ -127,7 +127,7 @@ def kernel_phases() -> dict:
     return out
 
 
-def child(scene: str, out: str, overrides: list, threads: int | None):
+def child(scene: str, out: str, overrides: list, threads: int | None, arch: str = "cpu"):
     """One segment in this process (the kernel profiler is on by the environment); prints RESULT."""
     import contextlib
     import io
@@ -136,7 +136,7 @@ def child(scene: str, out: str, overrides: list, threads: int | None):
 
     from dpib_taichi.runner import run_scene
     t0 = time.perf_counter()
-    path = run_scene(scene, out, overrides=overrides, threads=threads, force=True, quiet=True)
+    path = run_scene(scene, out, overrides=overrides, arch=arch, threads=threads, force=True, quiet=True)
     total = time.perf_counter() - t0
     import taichi as ti
     buf = io.StringIO()
@@ -174,9 +174,9 @@ def phases(table: str) -> dict:
     return out
 
 
-def run_child(scene: str, out: str, overrides: list, threads: int | None) -> dict:
+def run_child(scene: str, out: str, overrides: list, threads: int | None, arch: str = "cpu") -> dict:
     code = ("import sys; from benchmarks.paper_segment import child; "
-            f"child({scene!r}, {out!r}, {overrides!r}, {threads!r})")
+            f"child({scene!r}, {out!r}, {overrides!r}, {threads!r}, {arch!r})")
     env = dict(os.environ, TI_KERNEL_PROFILER="1")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT)
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
@@ -207,6 +207,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--arch", default="cpu", help="Taichi arch (cpu, cuda, ...)")
+    ap.add_argument("--count", type=int, default=COUNT, help="beads of the tiled bed (default 2,160,000)")
     ap.add_argument("--source", default=str(SOURCE), help="the bed scene tiled (0.5 mm beads)")
     ap.add_argument("--out", default=str(harness.CACHE / "paper_segment"), help="working folder")
     ap.add_argument("--results", default=None, help="the results folder (default benchmarks/results)")
@@ -216,11 +218,11 @@ def main(argv=None) -> int:
     work = Path(a.out).resolve()
     work.mkdir(parents=True, exist_ok=True)
     from dpib_taichi.runner import ensure_bed
-    bed = work / "bed.h5"
+    bed = work / f"bed_{a.count}.h5"
     if not bed.exists():
-        src = ensure_bed(a.source, threads=a.threads)
+        src = ensure_bed(a.source, arch=a.arch, threads=a.threads)
         t0 = time.perf_counter()
-        rep = tile_bed(src, str(bed))
+        rep = tile_bed(src, str(bed), count=a.count)
         print(f"tiled bed: {rep['beads']} beads, surface at {rep['bed_height']:.4g} m, solid fraction "
               f"{rep['solid_fraction']:.3f} ({time.perf_counter() - t0:.0f} s)")
     scene = segment_scene(work, bed, a.steps)
@@ -230,9 +232,9 @@ def main(argv=None) -> int:
         dt = load_scene(str(ROOT / "scenes" / "crater.toml"), place=False).derived["dt"]
         runs["crater (47k)"] = run_child(str(ROOT / "scenes" / "crater.toml"), str(work / "crater"),
                                          [f"time.end={a.steps * dt!r}", f"output.snapshot_interval={(2 * a.steps // 3) * dt!r}",
-                                          "output.plots=false"], a.threads)
+                                          "output.plots=false"], a.threads, a.arch)
         print("crater done", flush=True)
-    runs["paper (2.16M)"] = run_child(str(scene), str(work / "segment"), [], a.threads)
+    runs[f"paper ({a.count / 1e6:.3g}M)"] = run_child(str(scene), str(work / "segment"), [], a.threads, a.arch)
     header = ["phase"] + [f"{k}: s" for k in runs] + [f"{k}: ns / bead-step" for k in runs]
     per = {}
     for k, r in runs.items():
@@ -264,11 +266,12 @@ def main(argv=None) -> int:
             "the stepping wall time less both.\n\n" + mem + "\n" + harness.markdown_table(header, rows))
     if len(runs) == 2:
         small, big = (1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]) for r in runs.values())
-        body += (f"\nCost per bead-step at 2.16 M beads / at 47 k: {big / small:.2f} "
+        body += (f"\nCost per bead-step at {a.count / 1e6:.3g} M beads / at 47 k: {big / small:.2f} "
                  f"({big:.1f} against {small:.1f} ns).\n")
     cmd = harness.command("paper_segment", argv)
-    machine = harness.machine_line("x64", a.threads, "f64", info=info)
-    path = harness.write_section("paper_segment", f"x64, {a.steps} steps", body, cmd, machine,
+    arch = "x64" if a.arch == "cpu" else a.arch
+    machine = harness.machine_line(arch, a.threads, "f64", info=info)
+    path = harness.write_section("paper_segment", f"{arch}, {a.count:,} beads, {a.steps} steps", body, cmd, machine,
                                  "The paper's scene at full size on the CPU", out=a.results)
     print(body)
     print(f"wrote {path}")

@@ -122,7 +122,7 @@ def _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, un
         writer = RunWriter(path, create=False)
         sim = Simulation(model, writer, quiet=quiet, hooks=hooks)
         sim.prior_wall = float(attrs.get("wall_seconds", 0.0))
-        sim.restore_watch(ck)
+        sim.restore(ck)
         # the resumed scene's text (time.end may have changed), as late as can be
         writer.flush(None, dict(scene=sc.text, status="running"))
     else:  # (an old run under force, run.h5, snapshots/ and checkpoint.h5, is removed at the first flush, not before)

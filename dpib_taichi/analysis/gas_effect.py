@@ -69,6 +69,13 @@ def stop_depth(r: Run) -> float:
     return float(-np.interp(k.t_stop, k.t, k.z)) if math.isfinite(k.t_stop) else math.nan
 
 
+def floor_clearance(r: Run) -> float:
+    """Height of the intruder's bottom above the floor at the stop, in intruder diameters (the
+    bed surface less the depth; NaN without a stop): where it falls to about a bead diameter
+    the floor, not the bed, stopped the intruder."""
+    return (r.data.bed_surface - stop_depth(r)) / r.diameter
+
+
 def direct(r: Run) -> dict:
     """The direct effect: peak and impulse-weighted |F_gas,z| / |F_contact,z| (see the module)."""
     s = force_ratio_stats(r.k)
@@ -126,12 +133,14 @@ def pair_row(v0: float, with_gas: Run | None, without: Run | None) -> dict:
     their differences, and the Fig. 11 summaries (NaN for what a missing run leaves out)."""
     nan = math.nan
     row = dict(v0=v0, ratio_peak=nan, ratio_impulse=nan, depth_gas=nan, depth_nogas=nan,
-               t_stop_gas=nan, t_stop_nogas=nan, R_median=nan, R_p10=nan, R_p90=nan, R_impulse=nan)
+               t_stop_gas=nan, t_stop_nogas=nan, R_median=nan, R_p10=nan, R_p90=nan, R_impulse=nan,
+               clearance=nan)
     if with_gas is not None:
         row.update(direct(with_gas))
         row.update(depth_gas=stop_depth(with_gas), t_stop_gas=with_gas.k.t_stop)
     if without is not None:
         row.update(depth_nogas=stop_depth(without), t_stop_nogas=without.k.t_stop)
+    row["clearance"] = min((floor_clearance(x) for x in (with_gas, without) if x is not None), default=nan)
     if with_gas is not None and without is not None:
         tr = total_ratio(with_gas, without)
         row.update(R_median=tr["median"], R_p10=tr["p10"], R_p90=tr["p90"], R_impulse=tr["impulse"])

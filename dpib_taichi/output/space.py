@@ -28,7 +28,7 @@ Estimate (bytes), from the scene's schedules (scene.derived) and its sizes, of t
                                                            n_int = 4 ((D + d) / d)^2 beads on the
                                                            intruder (i = 1 with one))
                + 6 c_gas r                                (its gas fields)
-               + 4 kB + 512 (19 + 7 g + 19 i)             (its file's headers: the superblock, one per
+               + 4 kB + 512 (20 + 7 g + 19 i)             (its file's headers: the superblock, one per
                                                            dataset)
     run folder = snapshots + run.h5 + checkpoint
     peak       = run folder + checkpoint + run.h5         (a flush writes a new checkpoint and a copy of
@@ -145,7 +145,7 @@ def output_bytes(scene) -> dict:
     run_h5 = rows * (ROW_BYTES + ROW_BYTES_GAS * g + ROW_BYTES_INTRUDER * i) + FILE_HEADERS + snaps * LINK_BYTES
     checkpoint = (n * (5 * r + (18 + 3 * g) * lo) + 8 * n + (4 + 3 * lo) * min(S, HELD_PER_BEAD) * n
                   + (8 + 3 * lo) * _beads_at_walls(scene, n) + i * (4 + 3 * lo) * _beads_on_intruder(scene, n)
-                  + 6 * cells * r + CHECKPOINT_HEADERS + DATASET_HEADER * (19 + 7 * g + 19 * i))
+                  + 6 * cells * r + CHECKPOINT_HEADERS + DATASET_HEADER * (20 + 7 * g + 19 * i))
     run_file = snapshots + run_h5 + checkpoint
     peak = run_file + checkpoint + run_h5
     frames = 0

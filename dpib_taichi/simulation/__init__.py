@@ -56,7 +56,9 @@ class Simulation:
         self.hook_seconds = 0.0  # scheduled readers (rendering): not stepping time
         self.prior_wall = 0.0
         self.last_flush_wall = _time.perf_counter()
-        self.energy_ref = None  # (E at the start of this process's stepping, energy scale so far)
+        # (E at the start of the run, energy scale so far): in the checkpoint, so that a resumed
+        # run's energy guard judges by the same reference as the uninterrupted run's
+        self.energy_ref = None
         self.checked_step = None  # the step of the last guard check that passed
         # intruder.end_after_stop: the stopping time is watched on the /intruder rows
         body_keys = model.scene.data.get("intruder", {}) if getattr(model, "body", None) is not None else {}
@@ -119,8 +121,13 @@ class Simulation:
         after = int(np.ceil(self.end_after_stop / self.model.dt - 1e-9))
         self.end_steps = min(self.end_steps, int(round(self.stop_time / self.model.dt)) + after)
 
-    def restore_watch(self, ck: dict):
-        """The stop watch of a checkpoint (written by :meth:`checkpoint`), on resume."""
+    def restore(self, ck: dict):
+        """What the Simulation keeps in a checkpoint (:meth:`checkpoint`), on resume: the energy
+        guard's reference and the stop watch (a checkpoint of an earlier version may lack them:
+        the guard then takes its reference at the resume, the watch starts unseen)."""
+        ref = ck.get("energy_ref")
+        if ref is not None and np.all(np.isfinite(ref)):
+            self.energy_ref = [float(ref[0]), float(ref[1])]
         if self.end_after_stop is not None and "stop_watch" in ck:
             self.last_row_vz, self.stop_time = (float(v) for v in ck["stop_watch"])
             if self.stop_time == self.stop_time:
@@ -144,6 +151,8 @@ class Simulation:
         st["time"] = np.float64(self.model.time)
         if self.end_after_stop is not None:
             st["stop_watch"] = np.array([self.last_row_vz, self.stop_time], dtype=np.float64)
+        st["energy_ref"] = np.array(self.energy_ref if self.energy_ref is not None else [np.nan, np.nan],
+                                    dtype=np.float64)
         return st
 
     # ------------------------------------------------------------ guards

@@ -64,12 +64,13 @@ def test_the_run_ends_end_after_stop_after_the_stopping_time(full):
     assert t[-1] == attrs["sim_time"]  # the last row is the end's
 
 
-@pytest.mark.parametrize("stopped", [-0.2, 0.5])
+@pytest.mark.parametrize("stopped", [-0.2, -0.03, 0.5])
 def test_a_resumed_run_ends_at_the_same_step_bit_for_bit(scene_file, full, tmp_path, stopped):
-    """Stopped 0.2 ms before the stopping time (before the contact, off the series schedule) or
-    half way from it to the end it brings (in flight after the bounce); resumed, it ends as the
-    uninterrupted run. (Not in the contact: the energy guard's reference at a resume leaves out
-    the elastic energy of the intruder's contacts.)"""
+    """Stopped 0.2 ms before the stopping time (before the contact, off the series schedule),
+    0.03 ms before it (in the wall contact, its spring loaded: the energy guard's reference at
+    the resume must count the intruder's contact springs, or their release reads as a rise of
+    the energy) or half way from it to the end it brings (in flight after the bounce); resumed,
+    it ends as the uninterrupted run."""
     from dpib_taichi.runner import run_scene
     rows, attrs = full
     t_stop = attrs["intruder_stop_time"]
