@@ -19,9 +19,10 @@
 3. **The same at 47,296 beads**: scenes/crater.toml (its cached bed) for ``--steps`` steps, the
    reference of the cost per bead-step.
 
-Each run is a child process with Taichi's kernel profiler on (TI_KERNEL_PROFILER=1). Reported:
-the peak resident memory of the process (getrusage) against ``dpib check``'s estimate of the
-fields; the wall time by phase: the kernels grouped by the module that defines them (DEM forces
+Each run is a child process with Taichi's kernel profiler on (TI_KERNEL_PROFILER=1), its bed
+prepared before it. Reported: the peak resident memory of the process (getrusage) against
+``dpib check``'s estimate, the fields and the host's part at a flush (output/space.py
+host_bytes); the wall time by phase: the kernels grouped by the module that defines them (DEM forces
 and integration, neighbour lists and binning, reorder, guards and sums, gas-bead exchange, gas
 predictor and correction, pressure solve, immersed boundary, transfers to the host), the output
 (the run file's ``output_seconds``) and the host's share (the stepping wall time less the
@@ -134,11 +135,21 @@ def child(scene: str, out: str, overrides: list, threads: int | None, arch: str 
 
     import h5py
 
+    import taichi as ti
+
+    from dpib_taichi import model as model_mod
     from dpib_taichi.runner import run_scene
+    advance, cleared = model_mod.Model.advance, []
+
+    def after_first_step(self, k):  # the profile of the stepping that wall_seconds times
+        if not cleared:
+            ti.profiler.clear_kernel_profiler_info()
+            cleared.append(True)
+        return advance(self, k)
+    model_mod.Model.advance = after_first_step
     t0 = time.perf_counter()
     path = run_scene(scene, out, overrides=overrides, arch=arch, threads=threads, force=True, quiet=True)
     total = time.perf_counter() - t0
-    import taichi as ti
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         ti.profiler.print_kernel_profiler_info("count")
@@ -175,6 +186,13 @@ def phases(table: str) -> dict:
 
 
 def run_child(scene: str, out: str, overrides: list, threads: int | None, arch: str = "cpu") -> dict:
+    """The segment in a child process (its bed prepared here first, so that the profile and the
+    peak memory are the segment's alone); its RESULT with the host estimate of output/space.py."""
+    from dpib_taichi.output.space import host_bytes
+    from dpib_taichi.runner import _ensure_prepared_bed
+    from dpib_taichi.scene.load import load_scene
+    sc = load_scene(scene, overrides, place=False)
+    _ensure_prepared_bed(scene, sc, arch, threads, print)
     code = ("import sys; from benchmarks.paper_segment import child; "
             f"child({scene!r}, {out!r}, {overrides!r}, {threads!r}, {arch!r})")
     env = dict(os.environ, TI_KERNEL_PROFILER="1")
@@ -183,7 +201,9 @@ def run_child(scene: str, out: str, overrides: list, threads: int | None, arch: 
     if p.returncode != 0 or not lines:
         raise SystemExit(f"paper_segment: the run of {scene} failed (exit {p.returncode}):\n{p.stdout[-3000:]}\n"
                          f"{p.stderr[-3000:]}")
-    return json.loads(lines[-1][len("RESULT "):])
+    res = json.loads(lines[-1][len("RESULT "):])
+    res["host_bytes"] = float(host_bytes(sc))
+    return res
 
 
 # ----------------------------------------------------------------------------- main
@@ -253,17 +273,21 @@ def main(argv=None) -> int:
     rows.append(["stepping wall time (first step excluded)"] + [harness.fmt(r["wall_seconds"], ".1f") for r in runs.values()]
                 + [harness.fmt(1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]), ".1f") for r in runs.values()])
     mem = harness.markdown_table(
-        ["run", "beads", "steps", "flow steps", "first step s (compile)", "peak RSS (GiB)", "dpib check estimate (GiB)", "RSS / estimate"],
+        ["run", "beads", "steps", "flow steps", "first step s (compile)", "peak RSS (GiB)",
+         "dpib check: fields (GiB)", "dpib check: fields + host (GiB)", "RSS / (fields + host)"],
         [[k, f"{int(r['derived.n_beads']):,}", int(r["steps"]), int(r["steps"] // r["derived.n_sub"]),
           harness.fmt(r["compile_seconds"], ".1f"), harness.fmt(r["peak_rss"] / 2**30, ".2f"),
-          harness.fmt(r["derived.memory_bytes"] / 2**30, ".2f"), harness.fmt(r["peak_rss"] / r["derived.memory_bytes"], ".3f")]
+          harness.fmt(r["derived.memory_bytes"] / 2**30, ".2f"),
+          harness.fmt((r["derived.memory_bytes"] + r["host_bytes"]) / 2**30, ".2f"),
+          harness.fmt(r["peak_rss"] / (r["derived.memory_bytes"] + r["host_bytes"]), ".3f")]
          for k, r in runs.items()])
     body = ("The paper's impact (scenes/paper/impact.toml: gas on 30 x 30 x 60 cells, the 1 cm intruder at "
             "1.16 m/s, output) on a tiled bed of 2.16 million 0.5 mm beads, for a segment of "
             f"{a.steps} DEM steps with a snapshot and a checkpoint, against scenes/crater.toml (47,296 "
-            "1 mm beads, 16^3 cells) for as many steps. Phases: Taichi's kernel profiler, the kernels "
-            "grouped by the module that defines them; output: the run file's output_seconds; host: "
-            "the stepping wall time less both.\n\n" + mem + "\n" + harness.markdown_table(header, rows))
+            "1 mm beads, 16^3 cells) for as many steps. Phases: Taichi's kernel profiler over the "
+            "stepping after the first step (which compiles), the kernels grouped by the module that "
+            "defines them; output: the run file's output_seconds; host: the stepping wall time less "
+            "both. Memory: the process's peak resident memory against `dpib check`'s estimate.\n\n" + mem + "\n" + harness.markdown_table(header, rows))
     if len(runs) == 2:
         small, big = (1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]) for r in runs.values())
         body += (f"\nCost per bead-step at {a.count / 1e6:.3g} M beads / at 47 k: {big / small:.2f} "

@@ -168,6 +168,11 @@ def cmd_check(args) -> int:
     for w in scene.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(describe(scene))
+    from .output.space import host_bytes
+    from .scene.report import mib
+    fields, host = int(scene.derived["memory_bytes"]), host_bytes(scene)
+    print(f"host memory      {mib(host)} MiB beyond the fields at a flush (Python and Taichi, the output's "
+          f"copies); on the CPU about {mib(fields + host)} MiB in all at the peak")
     return 0
 
 

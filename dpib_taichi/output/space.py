@@ -158,6 +158,42 @@ def output_bytes(scene) -> dict:
                 frames=frames, total=peak + frames)
 
 
+# bytes of the process before any field: Python, numpy, h5py, Taichi and its compiled kernels
+# (measured on x64: the crater scene's peak resident memory less its fields and copies, 0.5 GiB)
+HOST_BASELINE = 512 * MiB
+
+
+def host_bytes(scene) -> int:
+    """The host memory of a run beyond its fields (scene.derived["memory_bytes"]), at its peak:
+    at a flush, when a snapshot and the checkpoint are held as numpy arrays at once (bytes):
+
+        HOST_BASELINE                                   (the process itself)
+        + 80 n                                          (the scene's bead arrays, kept: position,
+                                                          velocity, angular velocity, radius, f64)
+        + 2 n (4 r + 6 l) + 8 n + 5 c_gas r             (a snapshot's bead arrays and their copies in
+                                                          pid order, the order; its gas fields)
+        + checkpoint - its headers + i 6 n l + 18 n     (the checkpoint's arrays (above); the
+                                                          intruder history and its copy by pid; the
+                                                          wall masks and offsets of the gathers)
+
+    On the CPU the fields are host memory too: the peak resident memory is about memory_bytes
+    + host_bytes. On a GPU the fields are the device's and this is the host's alone."""
+    d, dd = scene.data, scene.derived
+    n = int(dd["n_beads"])
+    from ..physics.layout import role_bytes
+    sizes = role_bytes(d["time"]["precision"])
+    r, lo = sizes["real"], sizes["low"]
+    cells = 0
+    if "fluid" in d:
+        cells = 1
+        for c in d["fluid"]["cells"]:
+            cells *= int(c)
+    g, i = int("fluid" in d), int("intruder" in d)
+    ck = output_bytes(scene)["checkpoint"] - CHECKPOINT_HEADERS - DATASET_HEADER * (20 + 7 * g + 19 * i)
+    return int(HOST_BASELINE + 80 * n + 2 * n * (4 * r + 6 * lo) + 8 * n + 5 * cells * r + ck
+               + i * 6 * n * lo + 18 * n)
+
+
 def free_bytes(folder: str) -> int | None:
     """Bytes free for this process in the file system of ``folder`` (None when it cannot be told)."""
     try:

@@ -61,6 +61,12 @@ def memory_bytes(d: dict, n_beads: int, cells, n_markers: int | None = None) -> 
     return int(sum(memory_parts(d, n_beads, cells, n_markers).values()))
 
 
+def mib(nbytes: float) -> str:
+    """Bytes as MiB for a report line: three significant digits, whole MiB from 1000 up."""
+    v = nbytes / 2 ** 20
+    return f"{v:,.0f}" if v >= 1000 else f"{v:.3g}"
+
+
 def _hours(seconds: float) -> str:
     if seconds < 120:
         return f"{seconds:.0f} s"
@@ -122,7 +128,7 @@ def describe(scene) -> str:
             lines.append(f"                 t_c = {', '.join(times)}")
     if beads:
         lines.append(f"neighbour cells  {dd['cells'][0]} x {dd['cells'][1]} x {dd['cells'][2]}")
-    lines.append(f"memory estimate  {dd['memory_bytes'] / 2**20:.3g} MiB ({dd['memory_bytes']} bytes)")
+    lines.append(f"memory estimate  {mib(dd['memory_bytes'])} MiB ({dd['memory_bytes']} bytes) of fields")
     if beads:
         lines.append(f"run-time est.    {_hours(dd['n_beads'] * dd['end_steps'] / rate):s} of stepping on 2 CPU cores at the "
                      f"measured {rate:.2g} particle-steps/s of {'a coupled crater step' if coupled else 'the DEM alone'} "

@@ -25,6 +25,7 @@ inv_inertia, pid, wall_dt, wall_mask (and f_ext, int_dt), rebuild.
 
 import numpy as np
 import taichi as ti
+from taichi.lang.util import to_numpy_type
 
 from ..layout import allocate, put
 from . import layout
@@ -106,14 +107,13 @@ class BeadState:
             return out
 
         hist_n = self.hist_n.to_numpy()[:n]
-        used = np.arange(self.slots)[None, :] < hist_n[:, None]
-        wall_dt = by_pid(self.wall_dt.to_numpy()[:n])
-        wall_held = np.any(wall_dt != 0.0, axis=2)
+        hist_pid_held, hist_dt_held = self._held_slots(hist_n)
+        wall_held, wall_dt_held = self._held_walls(n, pid)
         st = dict(x=self.x.to_numpy()[:n], v=self.v.to_numpy()[:n], w=self.w.to_numpy()[:n],
                   f=self.f.to_numpy()[:n], t=self.t.to_numpy()[:n], radius=self.radius.to_numpy()[:n],
                   mass=self.mass.to_numpy()[:n], pid=pid, hist_n=hist_n,
-                  hist_pid_held=self.hist_pid.to_numpy()[:n][used], hist_dt_held=self.hist_dt.to_numpy()[:n][used],
-                  wall_held=np.argwhere(wall_held).astype(np.int32), wall_dt_held=wall_dt[wall_held],
+                  hist_pid_held=hist_pid_held, hist_dt_held=hist_dt_held,
+                  wall_held=wall_held, wall_dt_held=wall_dt_held,
                   vp=self.vp.to_numpy()[:n], wp=self.wp.to_numpy()[:n],
                   max_overlap=np.float64(self.max_overlap[None]), n_escaped=np.int64(self.n_escaped[None]))
         if self.has_ext:
@@ -128,6 +128,64 @@ class BeadState:
             for k, v in self.body.checkpoint().items():
                 st[f"intruder_{k}"] = v
         return st
+
+    def _held_slots(self, hist_n: np.ndarray):
+        """The slots in use (hist_pid_held (H,), hist_dt_held (H, 3)), owner by owner, gathered
+        on the device: the host never holds the (n, S, 3) slot array (0.8 GB at 2.16 M beads)."""
+        off = np.concatenate([[0], np.cumsum(hist_n, dtype=np.int64)])
+        H = int(off[-1])
+        if H == 0:
+            return np.zeros(0, np.int32), np.zeros((0, 3), to_numpy_type(self.hist_dt.dtype))
+        off_d = ti.ndarray(ti.i64, off.shape[0])
+        off_d.from_numpy(off)
+        hp_d = ti.ndarray(ti.i32, H)
+        hd_d = ti.Vector.ndarray(3, self.hist_dt.dtype, H)
+        self._gather_slots(off_d, hp_d, hd_d)
+        return hp_d.to_numpy(), hd_d.to_numpy()
+
+    @ti.kernel
+    def _gather_slots(self, off: ti.types.ndarray(), hp: ti.types.ndarray(), hd: ti.types.ndarray()):
+        """hp[off[p] + u] = hist_pid[p, u], hd[...] = hist_dt[p, u] for u < hist_n[p].
+        Reads hist_n, hist_pid, hist_dt; writes hp, hd."""
+        for p in range(self.n[None]):
+            o = off[p]
+            for u in range(self.hist_n[p]):
+                hp[o + u] = self.hist_pid[p, u]
+                hd[o + u] = self.hist_dt[p, u]
+
+    def _held_walls(self, n: int, pid: np.ndarray):
+        """The bead-wall histories held ((W, 2) int32 (pid, face), (W, 3)), by pid then face:
+        the faces wall_mask marks, gathered on the device, the zero ones dropped."""
+        mask = self.wall_mask.to_numpy()[:n]
+        bits = ((mask[:, None] >> np.arange(6, dtype=np.int32)) & 1).astype(np.int8)
+        off = np.concatenate([[0], np.cumsum(bits.sum(axis=1))])
+        W = int(off[-1])
+        if W == 0:
+            return np.zeros((0, 2), np.int32), np.zeros((0, 3), to_numpy_type(self.wall_dt.dtype))
+        off_d = ti.ndarray(ti.i64, off.shape[0])
+        off_d.from_numpy(off)
+        face_d = ti.ndarray(ti.i32, W)
+        dt_d = ti.Vector.ndarray(3, self.wall_dt.dtype, W)
+        self._gather_walls(off_d, face_d, dt_d)
+        idx = np.repeat(np.arange(n), bits.sum(axis=1))
+        held = np.stack([pid[idx], face_d.to_numpy()], axis=1).astype(np.int32)
+        dts = dt_d.to_numpy()
+        keep = np.any(dts != 0.0, axis=1)
+        held, dts = held[keep], dts[keep]
+        order = np.lexsort((held[:, 1], held[:, 0]))
+        return held[order], dts[order]
+
+    @ti.kernel
+    def _gather_walls(self, off: ti.types.ndarray(), face: ti.types.ndarray(), dt: ti.types.ndarray()):
+        """The faces wl whose bit is set in wall_mask[i], in face order, at off[i]: face, wall_dt.
+        Reads wall_mask, wall_dt; writes face, dt."""
+        for i in range(self.n[None]):
+            k = off[i]
+            for wl in range(6):
+                if (self.wall_mask[i] >> wl) & 1:
+                    face[k] = wl
+                    dt[k] = self.wall_dt[i, wl]
+                    k += 1
 
     def set_state(self, st: dict):
         """Restore a state() dict (the lists are rebuilt from its slots at the next build)."""
