@@ -111,6 +111,8 @@ def _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, un
             live.clear()
         hooks.append(live)
     if resume:
+        from .physics.dem.state import from_full_layout
+        ck = from_full_layout(ck)  # a checkpoint of the earlier, all-slots layout
         missing = sorted(set(model.state()) - set(ck))
         if missing:  # a run file of another checkpoint layout: refused before anything is cut
             raise UsageError(f"--resume: the checkpoint in {path} lacks {', '.join(missing)} (written by "

@@ -339,3 +339,36 @@ def test_resume_refuses_a_checkpoint_of_another_layout(reference, scene_file, tm
     assert p.returncode == 2, p.stderr
     assert "lacks wp" in p.stderr and "Traceback" not in p.stderr, p.stderr
     assert {q: q.read_bytes() for q in out.rglob("*.h5")} == before
+
+
+def test_a_checkpoint_of_the_all_slots_layout_resumes_bit_for_bit(scene_file, reference, tmp_path):
+    """A run checkpointed by the earlier version, whose checkpoint held every history slot of
+    every bead (hist_pid (n, S), hist_dt (n, S, 3), wall_dt (n, 6, 3), by pid), resumes under
+    this one (physics/dem/state.py from_full_layout) and ends as the uninterrupted run, bit for
+    bit: its checkpoint here is this version's, rewritten in the earlier layout."""
+    dpib("run", str(scene_file), "--out", str(tmp_path), "--threads", "1", "--quiet", "--set", "time.end=0.01")
+    ck_path = tmp_path / "checkpoint.h5"
+    with h5py.File(ck_path, "a") as f:
+        hist_n = f["hist_n"][()]
+        S = 16  # the scene's contact.slots (the default)
+        used = np.arange(S)[None, :] < hist_n[:, None]
+        hist_pid = np.full((len(hist_n), S), -1, np.int32)
+        hist_pid[used] = f["hist_pid_held"][()]
+        hist_dt = np.zeros((len(hist_n), S, 3), f["hist_dt_held"].dtype)
+        hist_dt[used] = f["hist_dt_held"][()]
+        wall_dt = np.zeros((len(hist_n), 6, 3), f["wall_dt_held"].dtype)
+        held = f["wall_held"][()]
+        wall_dt[held[:, 0], held[:, 1]] = f["wall_dt_held"][()]
+        assert used.any() and held.shape[0] > 0  # the layouts differ in this checkpoint
+        for k in ("hist_pid_held", "hist_dt_held", "wall_held", "wall_dt_held", "energy_ref"):
+            del f[k]
+        f["hist_pid"], f["hist_dt"], f["wall_dt"] = hist_pid, hist_dt, wall_dt
+    dpib("run", str(scene_file), "--out", str(tmp_path), "--threads", "1", "--quiet", "--resume")
+    series, ck, snaps, status = read_all(tmp_path / "run.h5")
+    ref_series, ref_ck, ref_snaps, _, _ = reference
+    assert status == "finished" and snaps == ref_snaps
+    for k in ref_series:
+        assert np.array_equal(series[k], ref_series[k]), k
+    for k in ref_ck:  # (the energy guard's reference, which the earlier layout lacked, is taken anew)
+        if k != "energy_ref":
+            assert np.array_equal(ck[k], ref_ck[k]), k

@@ -31,6 +31,28 @@ from ..layout import allocate, put
 from . import layout
 
 
+def from_full_layout(ck: dict) -> dict:
+    """A checkpoint of the earlier layout, which held every history slot of every bead
+    (hist_pid (n, S), hist_dt (n, S, 3), wall_dt (n, 6, 3), int_dt (n, 3), all by pid), in the
+    layout of :meth:`BeadState.state` (the held entries only); any other checkpoint as it is.
+    So a run checkpointed by the earlier version resumes under this one."""
+    if "hist_pid" not in ck or "hist_pid_held" in ck:
+        return ck
+    ck = dict(ck)
+    hist_n = np.asarray(ck["hist_n"])
+    hist_pid, hist_dt = ck.pop("hist_pid"), ck.pop("hist_dt")
+    used = np.arange(hist_pid.shape[1])[None, :] < hist_n[:, None]
+    ck["hist_pid_held"], ck["hist_dt_held"] = hist_pid[used].astype(np.int32), hist_dt[used]
+    wall_dt = ck.pop("wall_dt")
+    held = np.any(wall_dt != 0.0, axis=2)
+    ck["wall_held"], ck["wall_dt_held"] = np.argwhere(held).astype(np.int32), wall_dt[held]
+    if "int_dt" in ck:
+        int_dt = ck.pop("int_dt")
+        on = np.any(int_dt != 0.0, axis=1)
+        ck["int_held"], ck["int_dt_held"] = np.flatnonzero(on).astype(np.int32), int_dt[on]
+    return ck
+
+
 class BeadState:
     """The bead fields of the DEM and their input and output (a part of :class:`~.solver.DEM`)."""
 
