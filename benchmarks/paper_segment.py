@@ -216,7 +216,7 @@ def segment_scene(folder: Path, bed: Path, steps: int) -> Path:
             'without = ["particles.prepare", "render"]\nname = "paper_segment"\n\n'
             f'[domain]\nsize = {list(BOX)}\n\n[particles]\nfrom = {str(bed)!r}\ndensity = 2500.0\n\n'
             f'[time]\nend = {steps * dt!r}\n\n'
-            f'[output]\nseries_interval = {10 * dt!r}\nsnapshot_interval = {(2 * steps // 3) * dt!r}\nplots = false\n')
+            f'[output]\nsnapshot_interval = {(2 * steps // 3) * dt!r}\nplots = false\n')
     path = folder / "segment.toml"
     path.write_text(text)
     return path
@@ -250,7 +250,10 @@ def main(argv=None) -> int:
     if not a.skip_small:
         from dpib_taichi.scene.load import load_scene
         dt = load_scene(str(ROOT / "scenes" / "crater.toml"), place=False).derived["dt"]
-        runs["crater (47k)"] = run_child(str(ROOT / "scenes" / "crater.toml"), str(work / "crater"),
+        crater = work / "crater.toml"  # scenes/crater.toml without its renderer (not a physics cost)
+        crater.write_text(f'extends = {str(ROOT / "scenes" / "crater.toml")!r}\nwithout = ["render"]\n'
+                          'name = "crater_segment"\n')
+        runs["crater (47k)"] = run_child(str(crater), str(work / "crater"),
                                          [f"time.end={a.steps * dt!r}", f"output.snapshot_interval={(2 * a.steps // 3) * dt!r}",
                                           "output.plots=false"], a.threads, a.arch)
         print("crater done", flush=True)

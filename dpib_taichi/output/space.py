@@ -159,8 +159,9 @@ def output_bytes(scene) -> dict:
 
 
 # bytes of the process before any field: Python, numpy, h5py, Taichi and its compiled kernels
-# (measured on x64: the crater scene's peak resident memory less its fields and copies, 0.5 GiB)
-HOST_BASELINE = 512 * MiB
+# (measured on x64 by benchmarks/paper_segment.py: the crater scene's peak resident memory, its
+# bed prepared in another process, less its fields and the copies counted below: 0.30 GiB)
+HOST_BASELINE = 320 * MiB
 
 
 def host_bytes(scene) -> int:
