@@ -40,6 +40,13 @@ SPEEDS = (0.5, 1.0, 2.0, 3.0)
 CONTROL_V = 3.000003          # the control: 3 m/s (1 + 1e-6), without gas
 FIG11_SPEEDS = SPEEDS[-3:]    # the three fastest, as the paper's Fig. 11
 PAGE_TITLE = "Gas effect against system size"
+PAGE_INTRO = ("The study of scenes/study/gas_size (its README has the design): one impact at three sizes, "
+              "d = 1, 0.5 and 0.25 mm beads with a D = 12 d glass sphere, the box, the bed, the gas grid "
+              "and the dimensionless contact stiffness the same in units of d; impact speeds 0.5, 1, 2 and "
+              "3 m/s, each with gas and without it on the same prepared bed, and per size a control: the "
+              "run without gas at 3 m/s again with v0 larger by one part in a million. The tables below "
+              "hold the runs that have finished (`python -m benchmarks.gas_size_study report`); "
+              "\"What it shows\" reads them.")
 
 
 def scene(size: str, kind: str) -> Path:
@@ -205,7 +212,7 @@ def report(out: Path, results: Path, measured: str, argv, log=print) -> int:
     body.append("\nFigures (benchmarks/results/gas_size/): " + ", ".join(f"`{p.name}`" for p in figs) + ".\n")
     cmd = harness.command("gas_size_study", argv)
     path = harness.write_section("gas_size", "Runs", "\n".join(body), cmd, f"runs measured on {measured}",
-                                 PAGE_TITLE, out=results)
+                                 PAGE_TITLE, PAGE_INTRO, out=results)
     log(f"wrote {path} and {len(figs)} figures in {figdir}")
     return 0
 

@@ -158,17 +158,18 @@ def output_bytes(scene) -> dict:
                 frames=frames, total=peak + frames)
 
 
-# bytes of the process before any field: Python, numpy, h5py, Taichi and its compiled kernels
-# (measured on x64 by benchmarks/paper_segment.py: the crater scene's peak resident memory, its
-# bed prepared in another process, less its fields and the copies counted below: 0.30 GiB)
-HOST_BASELINE = 320 * MiB
+# bytes of the process before any field: Python, numpy, h5py, Taichi and its compiled kernels;
+# the renderer's imports and kernels add HOST_RENDER (measured on x64 by benchmarks/paper_segment.py:
+# the crater scene's peak resident memory, its bed prepared in another process, less its fields
+# and the copies counted below: 0.22 GiB without the renderer, 0.30 GiB with it)
+HOST_BASELINE, HOST_RENDER = 256 * MiB, 80 * MiB
 
 
 def host_bytes(scene) -> int:
     """The host memory of a run beyond its fields (scene.derived["memory_bytes"]), at its peak:
     at a flush, when a snapshot and the checkpoint are held as numpy arrays at once (bytes):
 
-        HOST_BASELINE                                   (the process itself)
+        HOST_BASELINE (+ HOST_RENDER with a renderer)   (the process itself)
         + 80 n                                          (the scene's bead arrays, kept: position,
                                                           velocity, angular velocity, radius, f64)
         + 2 n (4 r + 6 l) + 8 n + 5 c_gas r             (a snapshot's bead arrays and their copies in
@@ -191,7 +192,7 @@ def host_bytes(scene) -> int:
             cells *= int(c)
     g, i = int("fluid" in d), int("intruder" in d)
     ck = output_bytes(scene)["checkpoint"] - CHECKPOINT_HEADERS - DATASET_HEADER * (20 + 7 * g + 19 * i)
-    return int(HOST_BASELINE + 80 * n + 2 * n * (4 * r + 6 * lo) + 8 * n + 5 * cells * r + ck
+    return int(HOST_BASELINE + HOST_RENDER * int("render" in d) + 80 * n + 2 * n * (4 * r + 6 * lo) + 8 * n + 5 * cells * r + ck
                + i * 6 * n * lo + 18 * n)
 
 

@@ -131,7 +131,7 @@ def test_check_says_nothing_about_beads_without_beads(tmp_path, capsys):
         assert "t_c = 0.006127 s (intruder-wall)" in out
         assert "DEM step         dt = 0.0003063 s = t_c,min / 20" in out
         assert "memory estimate" in out and "flow step" in out
-        assert out.rstrip().endswith("physics          gas + intruder")
+        assert out.rstrip().splitlines()[-2] == "physics          gas + intruder"  # (the host memory line follows)
 
 
 # ---- a scene where nothing can touch ----------------------------------------------------------
@@ -194,7 +194,7 @@ def test_nothing_to_touch_and_no_dem_dt(tmp_path, capsys):
     rc, out, err = check_output(capsys, write(tmp_path / "gas.toml", gas))
     assert rc == 0, err
     assert "(the flow step's limit: nothing in this scene can touch)" in out
-    assert out.rstrip().endswith("physics          gas")
+    assert out.rstrip().splitlines()[-2] == "physics          gas"  # (the host memory line follows)
     for word in BEAD_WORDS:
         assert word not in out
 

@@ -403,7 +403,10 @@ def test_check_prints_the_derived_quantities(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert rc == 0, err
     assert err == ""
-    assert out == describe(load_scene(str(p))) + "\n"
+    sc = load_scene(str(p))
+    assert out.startswith(describe(sc) + "\n")  # the scene's report, then the host's memory at a flush
+    from dpib_taichi.output.space import host_bytes
+    assert out.rstrip().splitlines()[-1].startswith(f"host memory      {host_bytes(sc) / 2**20:.3g} MiB")
     assert "k_t = 32.13 N/m" in out
     assert "t_c = 8.986e-05 s" in out
     assert "eta_n = 5.546e-05 kg/s" in out
