@@ -31,6 +31,13 @@ from ..layout import allocate, put
 from . import layout
 
 
+def nonzero_rows(a: np.ndarray) -> tuple:
+    """(indices int32, rows) of the rows of an (n, 3) history array that are not zero: the
+    bead-intruder histories held."""
+    on = np.any(a != 0.0, axis=1)
+    return np.flatnonzero(on).astype(np.int32), a[on]
+
+
 def from_full_layout(ck: dict) -> dict:
     """A checkpoint of the earlier layout, which held every history slot of every bead
     (hist_pid (n, S), hist_dt (n, S, 3), wall_dt (n, 6, 3), int_dt (n, 3), all by pid), in the
@@ -47,9 +54,7 @@ def from_full_layout(ck: dict) -> dict:
     held = np.any(wall_dt != 0.0, axis=2)
     ck["wall_held"], ck["wall_dt_held"] = np.argwhere(held).astype(np.int32), wall_dt[held]
     if "int_dt" in ck:
-        int_dt = ck.pop("int_dt")
-        on = np.any(int_dt != 0.0, axis=1)
-        ck["int_held"], ck["int_dt_held"] = np.flatnonzero(on).astype(np.int32), int_dt[on]
+        ck["int_held"], ck["int_dt_held"] = nonzero_rows(ck.pop("int_dt"))
     return ck
 
 
@@ -141,10 +146,7 @@ class BeadState:
         if self.has_ext:
             st["f_ext"] = self.f_ext.to_numpy()[:n]
         if self.body is not None:
-            int_dt = by_pid(self.int_dt.to_numpy()[:n])
-            int_held = np.any(int_dt != 0.0, axis=1)
-            st["int_held"] = np.flatnonzero(int_held).astype(np.int32)
-            st["int_dt_held"] = int_dt[int_held]
+            st["int_held"], st["int_dt_held"] = nonzero_rows(by_pid(self.int_dt.to_numpy()[:n]))
             st["int_wall_dt"] = self.int_wall_dt.to_numpy()
             st["int_overlap"] = np.float64(self.int_overlap[None])
             for k, v in self.body.checkpoint().items():
@@ -179,8 +181,8 @@ class BeadState:
         """The bead-wall histories held ((W, 2) int32 (pid, face), (W, 3)), by pid then face:
         the faces wall_mask marks, gathered on the device, the zero ones dropped."""
         mask = self.wall_mask.to_numpy()[:n]
-        bits = ((mask[:, None] >> np.arange(6, dtype=np.int32)) & 1).astype(np.int8)
-        off = np.concatenate([[0], np.cumsum(bits.sum(axis=1))])
+        count = (((mask[:, None] >> np.arange(6, dtype=np.int32)) & 1).astype(np.int8)).sum(axis=1)
+        off = np.concatenate([[0], np.cumsum(count)])
         W = int(off[-1])
         if W == 0:
             return np.zeros((0, 2), np.int32), np.zeros((0, 3), to_numpy_type(self.wall_dt.dtype))
@@ -189,7 +191,7 @@ class BeadState:
         face_d = ti.ndarray(ti.i32, W)
         dt_d = ti.Vector.ndarray(3, self.wall_dt.dtype, W)
         self._gather_walls(off_d, face_d, dt_d)
-        idx = np.repeat(np.arange(n), bits.sum(axis=1))
+        idx = np.repeat(np.arange(n), count)
         held = np.stack([pid[idx], face_d.to_numpy()], axis=1).astype(np.int32)
         dts = dt_d.to_numpy()
         keep = np.any(dts != 0.0, axis=1)
