@@ -72,3 +72,49 @@ def solve(n: int, method: str, tol: float, dtype, max_iter: int = 10 ** 7) -> di
     return dict(method=method, n=n, cells=n ** 3, iterations=iters, rel_residual=rel,
                 max_error=float(np.abs(err).max()), rms_error=float(np.sqrt((err ** 2).mean())),
                 wall_s=wall, first_call_s=first)
+
+
+def column_discrete(nz: int, lz: float) -> np.ndarray:
+    """The exact discrete solution (f64, a direct solve) of d2p/dz2 = 1 on nz cells of a column
+    of height lz: Neumann at z- (no flux), p = 0 on the z+ face (the ghost -p), cell-centred
+    7-point finite volumes (the x and y terms vanish: p does not vary across)."""
+    h2 = (lz / nz) ** 2
+    A = np.zeros((nz, nz))
+    for k in range(nz):
+        A[k, k] = -2.0 / h2
+        if k > 0:
+            A[k, k - 1] = 1.0 / h2
+        if k < nz - 1:
+            A[k, k + 1] = 1.0 / h2
+    A[0, 0] += 1.0 / h2          # no flux through z-
+    A[-1, -1] -= 1.0 / h2        # p = 0 on the z+ face: the ghost value is -p
+    return np.linalg.solve(A, np.ones(nz))
+
+
+def roundoff_column(shape, method: str, tol: float, dtype, serial_below=None) -> dict:
+    """The round-off stop's case (pressure/solver.py): div grad p = 1 in a column periodic in x
+    and y, closed at z-, p = 0 on z+, from p = 0 to the relative residual tol. The uniform rhs
+    is the lowest mode, where ||L|| ||p|| / ||b|| is largest (~ the condition number), so in f32
+    the residual stalls above tolerances that other right-hand sides reach. Returns
+    iterations, rel_residual, at_roundoff, the forward error ||p - p_exact|| / ||p_exact||
+    against the discrete solution (column_discrete) and kappa, the 1-D operator's condition
+    number (2-norm), which bounds it: error <= kappa * backward error (first order)."""
+    from dpib_taichi.physics.fluid.pressure import PressureSolver
+    nx, ny, nz = (int(c) for c in shape)
+    lz = 1.0
+    solver = PressureSolver((nx, ny, nz), (1.0 / nx, 1.0 / ny, lz / nz), {"z+": ("dirichlet", 0.0)},
+                            method=method, periodic=("x", "y"), serial_below=serial_below)
+    for field in (solver.a_x, solver.a_y, solver.a_z, solver.b):
+        field.fill(1.0)
+    solver.p.fill(0.0)
+    iters, rel = solver.solve(tol=tol, max_iter=1000)
+    exact = column_discrete(nz, lz)
+    p = solver.p.to_numpy().astype(np.float64)
+    err = float(np.linalg.norm(p - exact) / np.linalg.norm(np.broadcast_to(exact, p.shape)))
+    h2 = (lz / nz) ** 2
+    A = np.diag(np.full(nz, -2.0)) + np.diag(np.ones(nz - 1), 1) + np.diag(np.ones(nz - 1), -1)
+    A[0, 0] += 1.0
+    A[-1, -1] -= 1.0
+    kappa = float(np.linalg.cond(A / h2))
+    return dict(iterations=iters, rel_residual=rel, at_roundoff=solver.at_roundoff, forward_error=err,
+                kappa=kappa, eps=float(np.finfo(dtype).eps))

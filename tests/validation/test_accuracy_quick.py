@@ -54,7 +54,8 @@ def poisson_rows():
     return [poisson.solve(n, "mgpcg", 1e-10, backend.np_real(), max_iter=100) for n in POISSON_N]
 
 
-F32_CHILD = """
+ROUNDOFF_COLUMN = (8, 8, 32)
+F32_CHILD = f"ROUNDOFF_COLUMN = {ROUNDOFF_COLUMN}" + """
 import json, sys
 import numpy as np
 from dpib_taichi import backend
@@ -66,6 +67,11 @@ for wall in (False, True):
     out[f"e_n,{wall}"], out[f"t_c,{wall}"] = e_n, t_c
 r = poisson.solve(8, "mgpcg", 1e-4, np.float32, max_iter=100)
 out["max error"], out["RMS error"] = r["max_error"], r["rms_error"]
+from dpib_taichi.scene.numerics import f32_min_tolerance
+for method in ("mgpcg", "cg"):
+    for path, serial_below in (("one launch", None), ("per kernel", 1)):
+        out[f"roundoff,{method},{path}"] = poisson.roundoff_column(
+            ROUNDOFF_COLUMN, method, f32_min_tolerance(ROUNDOFF_COLUMN), np.float32, serial_below)
 print("RESULT " + json.dumps(out))
 """
 
@@ -190,3 +196,32 @@ def test_f32_matches_f64_where_discretisation_dominates(collisions, poisson_rows
     e32 = f32_coarsest[label]
     print(f"{label}: coarsest f64 {e64:.4e}, f32 {e32:.4e}")
     assert abs(e32 / e64 - 1.0) <= 0.1, (label, e64, e32)
+
+
+@pytest.mark.parametrize("method", ["mgpcg", "cg"])
+@pytest.mark.parametrize("path", ["one launch", "per kernel"])
+def test_f32_pressure_stops_at_roundoff(f32_coarsest, method, path):
+    """The round-off stop (pressure/solver.py) in f32, on both solve paths: div grad p = 1 in
+    an 8 x 8 x 32 column (validation.poisson.roundoff_column), to the loader's f32 tolerance
+    max(1e-5, 2e-8 n^2) = 2.0e-5. The uniform rhs is the lowest mode, where the f32 residual
+    stalls near 1e-4 (without the stop: SolverNotConverged after max_iter). Reference: the
+    discrete solution by a direct f64 solve. Asserted: the case does stall above tol (else the
+    test shows nothing), the solve ends at the round-off stop within 100 iterations, and the
+    forward error is within what the stop's backward error allows, 2 kappa * 8 eps (kappa: the
+    operator's condition number, 1.7e3; measured errors are ~3e-6, that bound 1.6e-3)."""
+    r = f32_coarsest[f"roundoff,{method},{path}"]
+    print(r)
+    assert r["rel_residual"] > 2.0e-5, r
+    assert r["at_roundoff"] and r["iterations"] <= 100, r
+    assert r["forward_error"] <= 2.0 * r["kappa"] * 8.0 * r["eps"], r
+
+
+def test_f64_pressure_never_meets_roundoff_stop():
+    """The same column in f64 to 1e-8: the round-off stop must not fire (its backward error
+    would need ||L|| ||p|| / ||b|| > 5e6; here ~2.4e3), and the solution is the direct solve's
+    to the residual's bound (kappa * 1e-8 = 1.7e-5, with the factor 2 of the first-order bound)."""
+    from dpib_taichi import backend
+    r = poisson.roundoff_column(ROUNDOFF_COLUMN, "mgpcg", 1e-8, backend.np_real())
+    print(r)
+    assert not r["at_roundoff"] and r["rel_residual"] <= 1e-8, r
+    assert r["forward_error"] <= 2.0 * r["kappa"] * 1e-8, r

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from ..layout import Field, field_bytes
 
-NSCAL = 9  # scalars of the Krylov iteration (pressure/stencil.py)
+NSCAL = 11  # scalars of the Krylov iteration (pressure/stencil.py)
 NMETA = 10  # entries of a multigrid level descriptor (pressure/stencil.py)
 SERIAL_BELOW = 32768  # levels of fewer cells run on one thread on the CPU (pressure/solver.py)
 SERIAL_BELOW_GPU = 4096  # ... on a GPU
@@ -80,7 +80,7 @@ def pressure_fields(shape, method: str, per, serial_below: int, cpu: bool = True
         r += [Field(k, "real", (oc,)) for k in ("_F", "_X", "_DIAG")]
         r += [Field(k, "real", (n,)) for k, n in (("_TX", ox), ("_TY", oy), ("_TZ", oz))]
     if cpu and all(serial) and (method == "cg" or (fused and first == 0)):
-        r.append(Field("_out64", "f64", (3,)))
+        r.append(Field("_out64", "f64", (4,)))
         if not fused:
             r += [Field("_meta", "i32", (1, NMETA))] + [Field(k, "real", (1,)) for k in ("_F", "_X", "_DIAG", "_TX",
                                                                                          "_TY", "_TZ")]

@@ -30,14 +30,15 @@ the diagonal, the mean-zero projections of an all-Neumann problem, ``||f||^2``, 
 V-cycle, and the host's convergence tests (``sqrt(max(rr, 0) / ff)`` in f64, finite or not,
 ``<= tol``) and restarts from the true residual, also in f64. It is used when every level is
 serial and only on the CPU: its NaN tests need strict IEEE arithmetic, which the GPU's fast math
-drops. Results go to ``out`` (f64): the iteration count, the relative residual and a status
-(0 solved, 1 bad coefficients, 2 rhs not finite).
+drops. Results go to ``out`` (f64): the iteration count, the relative residual, a status
+(0 solved, 1 bad coefficients, 2 rhs not finite) and 1 where the last true residual met the
+round-off stop (solver.py).
 """
 import taichi as ti
 
 from .krylov import _cg_direction_f, _cg_step_f
 from .multigrid import _coarsen, _gs_pairs, _prolong, _restrict
-from .stencil import (_A1, _A3, _DMIN, _FF, _MI, _NMETA, _PER, _RR, _SUM, _build_diag_f, _cell,
+from .stencil import (_A1, _A3, _DMAX, _DMIN, _FF, _MI, _NMETA, _PER, _RR, _SUM, _XX, _build_diag_f, _cell,
                       _diag_check_f, _grid, _norm2_f, _project_mean_zero, _residual_f, _xface,
                       _yface, _zero, _zface)
 
@@ -50,7 +51,7 @@ from .stencil import (_A1, _A3, _DMIN, _FF, _MI, _NMETA, _PER, _RR, _SUM, _build
 # compile (first call in a process) and ran slower; as it is, 1.2-3 s.
 
 _A1D = ti.types.ndarray(dtype=ti.f64, ndim=1)
-_ITERS, _REL, _STATUS = range(3)  # slots of _whole_solve's out
+_ITERS, _REL, _STATUS, _ROUNDOFF = range(4)  # slots of _whole_solve's out
 _TRUE, _START, _STEP, _DONE = range(4)  # phases of _whole_solve's CG loop
 
 
@@ -168,23 +169,37 @@ def _rel_of(rr, ff):
     return ti.sqrt(v / ff)
 
 
+@ti.func
+def _at_roundoff(scal: ti.template(), ff, roundoff):
+    """1 where the true residual in scal (_RR, _XX) is at the round-off stop, in f64, as
+    PressureSolver._roundoff (NaN gives 0)."""
+    rr = ti.max(ti.cast(scal[_RR], ti.f64), 0.0)
+    xx = ti.max(ti.cast(scal[_XX], ti.f64), 0.0)
+    dmax = ti.cast(scal[_DMAX], ti.f64)
+    return ti.select(ti.sqrt(rr) <= roundoff * (2.0 * dmax * ti.sqrt(xx) + ti.sqrt(ff)), 1, 0)
+
+
 @ti.kernel
 def _whole_solve(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, r: _A3, z: _A3,
                  d: _A3, q: _A3, scal: _A1, meta: _MI, nlev: ti.i32, F: _A1, X: _A1, TX: _A1,
                  TY: _A1, TZ: _A1, DIAG: _A1, coeffs: ti.i32, inv_scale: float, sweeps: ti.i32,
-                 coarse_sweeps: ti.i32, tol: ti.f64, max_iter: ti.i32, check_every: ti.i32,
-                 out: _A1D, mg: ti.template(), pack: ti.template(), singular: ti.template()):
+                 coarse_sweeps: ti.i32, tol: ti.f64, roundoff: ti.f64, max_iter: ti.i32,
+                 check_every: ti.i32, out: _A1D, mg: ti.template(), pack: ti.template(),
+                 singular: ti.template()):
     """PressureSolver._solve_cg (mg: MGPCG, else Jacobi-PCG) with what solve() does around it,
     on one thread: with coeffs, the diagonal (and with pack the packed levels) from T* and the
     check of the diagonal; the mean-zero projections of an all-Neumann problem; ||f||^2; the
     CG loop with a check of the recursive residual every check_every steps and restarts from
-    the true residual. x holds the warm start and gets the solution (not yet in p).
+    the true residual, which also ends the solve at the round-off stop (solver.py: ||r|| <=
+    roundoff (2 max D ||x|| + ||f||), roundoff = ROUNDOFF_EPS eps). x holds the warm start and
+    gets the solution (not yet in p).
     Reads f, T*, meta; reads and writes x; writes diag, r, z, d, q, scal, F, X, TX, TY, TZ, DIAG
     (pack), out."""
     ti.loop_config(serialize=True)
     for _ in range(1):
         status = 0
         it = 0
+        at_ro = 0
         rel = ti.cast(0.0, ti.f64)
         if coeffs:
             _build_diag_f(Tx, Ty, Tz, diag, True)
@@ -214,9 +229,10 @@ def _whole_solve(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER
                     if phase == _TRUE:
                         _residual_f(f, x, Tx, Ty, Tz, diag, per, r, scal, True)
                         rel = _rel_of(scal[_RR], ff)
+                        at_ro = _at_roundoff(scal, ff, roundoff)
                         if first == 0 and not _finite(rel):
                             phase = _DONE
-                        elif rel > tol and it < max_iter:
+                        elif rel > tol and it < max_iter and at_ro == 0:
                             phase = _START
                         else:
                             phase = _DONE
@@ -245,3 +261,4 @@ def _whole_solve(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER
         out[_ITERS] = ti.cast(it, ti.f64)
         out[_REL] = rel
         out[_STATUS] = ti.cast(status, ti.f64)
+        out[_ROUNDOFF] = ti.cast(at_ro, ti.f64)

@@ -28,6 +28,23 @@ level, deterministic, keeps the fixed schedule, which a resume repeats.) If
 ``rel_res > tol`` after ``max_iter`` iterations, ``p`` holds the last iterate and
 :class:`SolverNotConverged` is raised.
 
+Round-off stop. The relative residual cannot fall below the rounding of its own evaluation:
+computing r = f - L x in arithmetic of machine epsilon eps errs, row by row, by up to
+gamma_8 (|f| + |L||x|) (8 terms, gamma_n ~ n eps / 2), which in norm is about
+eps (||f|| + ||L|| ||x||). Where the rhs is small against L x term by term (a smooth rhs, the
+lowest modes of a tall column: ||L|| ||x|| / ||f|| grows like the condition number, ~10^3-10^4
+on the gas's grids), that floor lies above a relative tolerance that f32 reaches on other
+right-hand sides. So a true residual with the normwise backward error
+
+    omega = ||r|| / (||L||_inf ||x|| + ||f||) <= ROUNDOFF_EPS eps,   ||L||_inf <= 2 max_c D_c
+
+(8 eps, twice gamma_8's bound) also ends the solve as converged: no iterate of this arithmetic
+can be told apart from it by its residual. ``solve`` still returns the relative residual
+(then > tol), and ``at_roundoff`` says that the last solve ended so. In f64 this stop needs
+||L|| ||x|| / ||f|| > 5e6 at tol 1e-8, which the gas's grids do not reach; in f32 a uniform rhs
+in a 8 x 8 x 32 column stalls at omega ~ 0.3 eps with rel_res 8e-5 > its tolerance 2e-5
+(tests/validation/test_poisson.py).
+
 Paths
 -----
 Every array is allocated in the constructor, never in ``solve``. The numerical kernels are
@@ -58,10 +75,11 @@ from ....constants import FACES
 from ..layout import SERIAL_BELOW, SERIAL_BELOW_GPU, coarse_levels  # (the memory estimate reads them there)
 from .krylov import _cg_direction, _cg_step, _jacobi_pair
 from .multigrid import _coarsen_coeffs, _mg_coarsest, _mg_down, _mg_up
-from .stencil import (_DMIN, _FF, _NMETA, _NSCAL, _RR, _SUM, _build_diag, _diag_check, _fill,
+from .stencil import (_DMAX, _DMIN, _FF, _NMETA, _NSCAL, _RR, _SUM, _XX, _build_diag, _diag_check, _fill,
                       _load_coeffs, _load_rhs, _mean_zero, _norm2, _residual, _store_p)
 
 METHODS = ("jacobi", "cg", "mgpcg")
+ROUNDOFF_EPS = 8.0  # the round-off stop's backward error, in machine epsilons (module docstring)
 
 # A multigrid level of fewer cells than this runs its loops on one thread; a grid whose every
 # level does so solves in one launch on the CPU. Why 32768 on the CPU: an MGPCG solve (tol 1e-8,
@@ -216,13 +234,16 @@ class PressureSolver:
         self._whole = bool(whole_solve and cpu and all(lev.serial for lev in self._levels)
                            and (method == "cg" or self._fused_from == 0))
         if self._whole:
-            self._out64 = ti.ndarray(ti.f64, (3,))
+            self._out64 = ti.ndarray(ti.f64, (4,))
             if self._fused_from is None:  # (cg: no packed levels; placeholders, not read)
                 self._meta = ti.ndarray(ti.i32, (1, _NMETA))
                 self._nfused = 0
                 self._F, self._X, self._DIAG, self._TX, self._TY, self._TZ = (
                     ti.ndarray(float, (1,)) for _ in range(6))
         self._coeffs_valid = False
+        self._eps = float(np.finfo(np.float32 if self.p.dtype == ti.f32 else np.float64).eps)
+        self.at_roundoff = False  # the last solve ended at the round-off stop (module docstring)
+        self._dmax = 0.0  # max D_c of the loaded coefficients (the round-off stop's ||L||)
         self._predicted = {}  # method: the per-kernel path's first check (iterations), from the last solve
 
     def _pack_arrays(self, levels):
@@ -260,7 +281,9 @@ class PressureSolver:
 
         rel_res = ||b - A(p)||_2 / ||b - A(0)||_2 of the returned p (module docstring).
         Raises SolverNotConverged (p then holds the last iterate) if rel_res > tol after
-        max_iter iterations. check_every: host convergence check interval (None: jacobi 100,
+        max_iter iterations, unless the residual is at the arithmetic's round-off (then
+        rel_res > tol is returned and at_roundoff is True; module docstring). check_every: host
+        convergence check interval (None: jacobi 100,
         cg 10, mgpcg 2). Jacobi sweeps run in pairs, so its count is even and may exceed an odd
         max_iter by one."""
         method = method or self.method
@@ -277,11 +300,12 @@ class PressureSolver:
                 if predicted is not None:
                     check_every = {"jacobi": 100, "cg": 2, "mgpcg": 1}[method]
         check_every = max(1, int(check_every))
+        self.at_roundoff = False
         if self._whole and method != "jacobi":
             return self._solve_whole(tol, max_iter, check_every, method)
         fresh = not (self._coeffs_valid and self.reuse_coefficients)
         if fresh:
-            self._prepare_coefficients(check=False)  # checked below, in the same read as the norms
+            self._prepare_coefficients()  # checked below, in the same read as the norms
         lev = self._levels[0]
         ser = lev.serial
         g = [self.bc[face][1] for face in FACES]
@@ -296,6 +320,7 @@ class PressureSolver:
             if not (sc[_DMIN] > 0.0 and math.isfinite(sc[_SUM])):
                 raise self._bad_diag(sc)
             self._coeffs_valid = True
+            self._dmax = float(sc[_DMAX])
         ff = float(sc[_FF])
         if ff == 0.0 or not math.isfinite(ff):
             if not math.isfinite(ff):
@@ -304,7 +329,9 @@ class PressureSolver:
             _store_p(self._x, self.p)
             return 0, 0.0
         rel0 = math.sqrt(max(float(sc[_RR]), 0.0) / ff)
-        if method == "jacobi":
+        if rel0 > tol and self._roundoff(sc, ff):
+            iters, rel = 0, rel0
+        elif method == "jacobi":
             iters, rel = self._solve_jacobi(tol, max_iter, check_every, ff, rel0)
         else:
             iters, rel = self._solve_cg(tol, max_iter, check_every, ff, method == "mgpcg", rel0,
@@ -312,7 +339,8 @@ class PressureSolver:
         if self.singular:
             _mean_zero(self._scal, self._x, ser)
         _store_p(self._x, self.p)
-        if not (rel <= tol):
+        self.at_roundoff = self.at_roundoff and not (rel <= tol)
+        if not (rel <= tol or self.at_roundoff):
             self._predicted.pop(method, None)
             raise SolverNotConverged(method, iters, rel, tol)
         if method != "jacobi" and not lev.serial:
@@ -328,6 +356,14 @@ class PressureSolver:
         dflags = [int(self.bc[face][0] == "dirichlet") for face in FACES]
         _load_coeffs(self.a_x, self.a_y, self.a_z, 1.0 / hx ** 2, 1.0 / hy ** 2, 1.0 / hz ** 2,
                      *dflags, self._pv, lev.Tx, lev.Ty, lev.Tz)
+
+    def _roundoff(self, sc, ff) -> bool:
+        """The round-off stop (module docstring) on the true residual in sc (_RR, _XX): sets and
+        returns at_roundoff."""
+        rr, xx = float(sc[_RR]), float(sc[_XX])
+        self.at_roundoff = bool(math.sqrt(max(rr, 0.0)) <= ROUNDOFF_EPS * self._eps * (
+            2.0 * self._dmax * math.sqrt(max(xx, 0.0)) + math.sqrt(ff)))
+        return self.at_roundoff
 
     def _bad_diag(self, sc):
         return ValueError("pressure solver: every cell needs a positive, finite sum of face "
@@ -345,9 +381,10 @@ class PressureSolver:
         _whole_solve(self._f, self._x, lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._r, self._z,
                      self._d, self._q, self._scal, self._meta, self._nfused, self._F, self._X, self._TX,
                      self._TY, self._TZ, self._DIAG, int(coeffs), 1.0 / self.mg_scale, self.mg_sweeps,
-                     self.coarse_sweeps, float(tol), int(max_iter), int(check_every), self._out64,
-                     method == "mgpcg", self._fused_from == 0, self.singular)
-        iters, rel, status = self._out64.to_numpy()
+                     self.coarse_sweeps, float(tol), ROUNDOFF_EPS * self._eps, int(max_iter),
+                     int(check_every), self._out64, method == "mgpcg", self._fused_from == 0,
+                     self.singular)
+        iters, rel, status, roundoff = self._out64.to_numpy()
         if status == 1:
             raise self._bad_diag(self._scal.to_numpy())
         if coeffs:
@@ -356,13 +393,14 @@ class PressureSolver:
             raise SolverNotConverged(method, 0, float("nan"), tol)
         _store_p(self._x, self.p)
         iters, rel = int(iters), float(rel)
-        if not (rel <= tol):
+        self.at_roundoff = bool(roundoff and rel > tol)
+        if not (rel <= tol or self.at_roundoff):
             raise SolverNotConverged(method, iters, rel, tol)
         return iters, rel
 
-    def _prepare_coefficients(self, check: bool = True):
+    def _prepare_coefficients(self):
         """Level 0's coefficients and diagonal, the coarse levels; the diagonal's check into
-        _scal, read and raised on here unless check is False (the caller reads it then)."""
+        _scal (solve() reads it with the norms)."""
         lev = self._levels[0]
         self._load_level0_coeffs()
         _build_diag(lev.Tx, lev.Ty, lev.Tz, lev.diag, lev.serial)
@@ -377,19 +415,15 @@ class PressureSolver:
             _mg_serial_coarsen(self._meta, self._nfused, 1.0 / self.mg_scale, self._TX, self._TY,
                                self._TZ, self._DIAG)
         _diag_check(lev.diag, self._scal, lev.serial)
-        if not check:
-            return
-        sc = self._scal.to_numpy()
-        if not (sc[_DMIN] > 0.0 and math.isfinite(sc[_SUM])):
-            raise self._bad_diag(sc)
-        self._coeffs_valid = True
 
     def _true_residual(self, ff):
-        """r = f - L x; returns ||r|| / ||f||."""
+        """r = f - L x; returns ||r|| / ||f|| (and sets at_roundoff: the round-off stop)."""
         lev = self._levels[0]
         _residual(self._f, self._x, lev.Tx, lev.Ty, lev.Tz, lev.diag, self._pv, self._r, self._scal,
                   lev.serial)
-        return math.sqrt(max(float(self._scal.to_numpy()[_RR]), 0.0) / ff)
+        sc = self._scal.to_numpy()
+        self._roundoff(sc, ff)
+        return math.sqrt(max(float(sc[_RR]), 0.0) / ff)
 
     def _solve_jacobi(self, tol, max_iter, check_every, ff, rel):
         lev = self._levels[0]
@@ -403,7 +437,7 @@ class PressureSolver:
             if self.singular:
                 _mean_zero(self._scal, self._x, lev.serial)
             rel = self._true_residual(ff)
-            if not math.isfinite(rel):
+            if not math.isfinite(rel) or self.at_roundoff:
                 break
         return it, rel
 
@@ -435,7 +469,7 @@ class PressureSolver:
                 if not math.isfinite(rec) or rec <= tol:
                     break
             rel = self._true_residual(ff)
-            if not math.isfinite(rel):
+            if not math.isfinite(rel) or self.at_roundoff:
                 break
         return it, rel
 

@@ -44,9 +44,10 @@ Kernels (on the fine grid's 3-D arrays; reads -> writes)
 * :func:`_load_rhs`: the fields b, p and T* -> f (= g - b), x (= p, the warm start);
 * :func:`_store_p`: x -> the field p;
 * :func:`_build_diag`: T* -> diag; :func:`_diag_check`: diag -> scal[_DMIN] (min D),
-  scal[_SUM] (sum D, which NaN or inf in a coefficient makes non-finite);
+  scal[_DMAX] (max D), scal[_SUM] (sum D, which NaN or inf in a coefficient makes non-finite);
 * :func:`_fill`: -> x; :func:`_mean_zero`: x -> x; :func:`_norm2`: x -> scal[slot];
-  :func:`_residual`: f, x, T*, diag -> r = f - L x, scal[_RR] = ||r||^2.
+  :func:`_residual`: f, x, T*, diag -> r = f - L x, scal[_RR] = ||r||^2, scal[_XX] = ||x||^2
+  (for the round-off test, solver.py).
 """
 import taichi as ti
 
@@ -54,7 +55,7 @@ from ..layout import NMETA as _NMETA  # noqa: F401  (entries of a level descript
 from ..layout import NSCAL as _NSCAL
 
 # slots of the per-solver scalar array
-_RR, _FF, _RZ, _RZN, _DQ, _ALPHA, _BETA, _SUM, _DMIN = range(_NSCAL)
+_RR, _FF, _RZ, _RZN, _DQ, _ALPHA, _BETA, _SUM, _DMIN, _DMAX, _XX = range(_NSCAL)
 
 _A3 = ti.types.ndarray(ndim=3)
 _A1 = ti.types.ndarray(ndim=1)
@@ -220,23 +221,27 @@ def _build_diag(Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, serial: ti.template()):
 def _diag_check_f(diag: ti.template(), scal: ti.template(), serial: ti.template()):
     nx, ny, nz = diag.shape[0], diag.shape[1], diag.shape[2]
     scal[_DMIN] = diag[0, 0, 0]
+    scal[_DMAX] = diag[0, 0, 0]
     scal[_SUM] = 0.0
     ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
         mn = diag[i, j, 0]
+        mx = diag[i, j, 0]
         for k in range(nz):
             s += diag[i, j, k]
             mn = ti.min(mn, diag[i, j, k])
+            mx = ti.max(mx, diag[i, j, k])
         ti.atomic_min(scal[_DMIN], mn)
+        ti.atomic_max(scal[_DMAX], mx)
         scal[_SUM] += s
 
 
 @ti.kernel
 def _diag_check(diag: _A3, scal: _A1, serial: ti.template()):
-    """scal[_DMIN] = min D_c, scal[_SUM] = sum D_c (NaN/inf propagate into the sum).
-    Reads diag; writes scal[_DMIN], scal[_SUM]."""
+    """scal[_DMIN] = min D_c, scal[_DMAX] = max D_c, scal[_SUM] = sum D_c (NaN/inf propagate
+    into the sum). Reads diag; writes scal[_DMIN], scal[_DMAX], scal[_SUM]."""
     _diag_check_f(diag, scal, serial)
 
 
@@ -340,19 +345,24 @@ def _residual_f(f: ti.template(), x: ti.template(), Tx: ti.template(), Ty: ti.te
     m = _grid(x)
     nx, ny, nz = m[0], m[1], m[2]
     scal[_RR] = 0.0
+    scal[_XX] = 0.0
     ti.loop_config(serialize=serial)
     for ij in range(nx * ny):
         i, j = ij // ny, ij % ny
         s = 0.0
+        sx = 0.0
         for k in range(nz):
             v = f[i, j, k] - _lap(Tx, Ty, Tz, diag, x, m, i, j, k, per)
             r[i, j, k] = v
             s += v * v
+            sx += x[i, j, k] * x[i, j, k]
         scal[_RR] += s
+        scal[_XX] += sx
 
 
 @ti.kernel
 def _residual(f: _A3, x: _A3, Tx: _A3, Ty: _A3, Tz: _A3, diag: _A3, per: _PER, r: _A3, scal: _A1,
               serial: ti.template()):
-    """r = f - L x, scal[_RR] = ||r||^2. Reads f, x, T*, diag; writes r, scal[_RR]."""
+    """r = f - L x, scal[_RR] = ||r||^2, scal[_XX] = ||x||^2. Reads f, x, T*, diag; writes r,
+    scal[_RR], scal[_XX]."""
     _residual_f(f, x, Tx, Ty, Tz, diag, per, r, scal, serial)
