@@ -189,10 +189,10 @@ def run_child(scene: str, out: str, overrides: list, threads: int | None, arch: 
     """The segment in a child process (its bed prepared here first, so that the profile and the
     peak memory are the segment's alone); its RESULT with the host estimate of output/space.py."""
     from dpib_taichi.output.space import host_bytes
-    from dpib_taichi.runner import _ensure_prepared_bed
+    from dpib_taichi.runner import ensure_scene_bed
     from dpib_taichi.scene.load import load_scene
     sc = load_scene(scene, overrides, place=False)
-    _ensure_prepared_bed(scene, sc, arch, threads, print)
+    ensure_scene_bed(scene, sc, arch, threads, print)
     code = ("import sys; from benchmarks.paper_segment import child; "
             f"child({scene!r}, {out!r}, {overrides!r}, {threads!r}, {arch!r})")
     env = dict(os.environ, TI_KERNEL_PROFILER="1")

@@ -82,7 +82,7 @@ def run_scene(scene: str, out: str | None = None, *, overrides=(), arch: str = "
 def _run_locked(scene_path, dry, out, path, overrides, arch, threads, resume, unsafe, quiet, log) -> str:
     """run_scene's work once the output folder is checked and locked."""
     if not resume:
-        _ensure_prepared_bed(scene_path, dry, arch, threads, log)
+        ensure_scene_bed(scene_path, dry, arch, threads, log)
     sc = load_scene(scene_path, overrides, place=not resume, unsafe=unsafe)
     for w in sc.warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -250,9 +250,10 @@ def _plots(path: str, plots: str, with_intruder: bool, log):
     log(f"plots            {len(written)} PNG files in {plots}")
 
 
-def _ensure_prepared_bed(scene_path: str, dry, arch: str, threads, log):
-    """With particles.prepare, make sure its bed is in the cache (prepared here when not);
-    dry: the scene loaded without placing its beads."""
+def ensure_scene_bed(scene_path: str, dry, arch: str = "cpu", threads: int | None = None, log=print):
+    """With particles.prepare, make sure its bed is in the cache (prepared here when not), so that
+    a run of the scene, here or in another process, finds it; dry: the scene loaded without
+    placing its beads (scene.load.load_scene(..., place=False))."""
     prep = dry.data["particles"].get("prepare")
     if prep:
         ensure_bed(bedcache.resolve(prep, os.path.dirname(scene_path)), arch=arch, threads=threads, log=log)

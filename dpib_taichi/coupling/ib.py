@@ -170,7 +170,7 @@ import numpy as np
 import taichi as ti
 
 from ..physics.fluid.flow import _face_eps
-from ..physics.layout import allocate
+from ..physics.layout import allocate, on_cpu
 from .layout import ib_fields
 
 
@@ -325,7 +325,7 @@ class IBCoupler:
         # the support box's integrals (_integrate): serial on the CPU; on a GPU a thread per
         # column of faces (box_x x box_y columns of box_z faces, per component), the column
         # sums then added in a fixed order
-        cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        cpu = on_cpu()
         self.integrate_by_column = not cpu if integrate_by_column is None else bool(integrate_by_column)
         columns = self._box[0] * self._box[1] if self.integrate_by_column else 0
         allocate(self, ib_fields(self.n_markers, columns))

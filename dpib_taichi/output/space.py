@@ -121,31 +121,37 @@ def _beads_on_intruder(scene, n: int) -> int:
     return min(n, int(math.ceil(4.0 * ((D + dm) / dm) ** 2)))
 
 
+def _sizes(scene):
+    """(n beads, gas cells, r, l, g, i): the counts and byte widths of the module docstring."""
+    d = scene.data
+    from ..physics.layout import role_bytes
+    widths = role_bytes(d["time"]["precision"])
+    cells = math.prod(int(c) for c in d["fluid"]["cells"]) if "fluid" in d else 0
+    return (int(scene.derived["n_beads"]), cells, widths["real"], widths["low"], int("fluid" in d),
+            int("intruder" in d))
+
+
+def _checkpoint_arrays(scene) -> int:
+    """Bytes of the checkpoint's arrays, without its file's headers (module docstring)."""
+    n, cells, r, lo, g, i = _sizes(scene)
+    S = int(scene.data["contact"]["slots"])
+    return (n * (5 * r + (18 + 3 * g) * lo) + 8 * n + (4 + 3 * lo) * min(S, HELD_PER_BEAD) * n
+            + (8 + 3 * lo) * _beads_at_walls(scene, n) + i * (4 + 3 * lo) * _beads_on_intruder(scene, n)
+            + 6 * cells * r)
+
+
 def output_bytes(scene) -> dict:
     """{'snapshots', 'run_h5', 'checkpoint', 'run_file' (the run folder), 'peak', 'frames', 'total'}:
     the estimate of the module docstring (bytes); total = peak + frames (with the video)."""
     d, dd = scene.data, scene.derived
-    n = int(dd["n_beads"])
-    from ..physics.layout import role_bytes
-    sizes = role_bytes(d["time"]["precision"])
-    r, lo = sizes["real"], sizes["low"]
-    S = int(d["contact"]["slots"])
-    cells = 1
-    if "fluid" in d:
-        for c in d["fluid"]["cells"]:
-            cells *= int(c)
-    else:
-        cells = 0
+    n, cells, r, lo, g, i = _sizes(scene)
     end = int(dd["end_steps"])
     snaps = _scheduled(end, int(dd["snapshot_steps"]))
     rows = _scheduled(end, int(dd["series_steps"]))
-    g, i = int("fluid" in d), int("intruder" in d)
     rows = -(-rows // SERIES_CHUNK) * SERIES_CHUNK
     snapshots = snaps * ((4 * n + 5 * cells) * r + 6 * n * lo + SNAPSHOT_HEADERS)
     run_h5 = rows * (ROW_BYTES + ROW_BYTES_GAS * g + ROW_BYTES_INTRUDER * i) + FILE_HEADERS + snaps * LINK_BYTES
-    checkpoint = (n * (5 * r + (18 + 3 * g) * lo) + 8 * n + (4 + 3 * lo) * min(S, HELD_PER_BEAD) * n
-                  + (8 + 3 * lo) * _beads_at_walls(scene, n) + i * (4 + 3 * lo) * _beads_on_intruder(scene, n)
-                  + 6 * cells * r + CHECKPOINT_HEADERS + DATASET_HEADER * (20 + 7 * g + 19 * i))
+    checkpoint = _checkpoint_arrays(scene) + CHECKPOINT_HEADERS + DATASET_HEADER * (20 + 7 * g + 19 * i)
     run_file = snapshots + run_h5 + checkpoint
     peak = run_file + checkpoint + run_h5
     frames = 0
@@ -180,20 +186,9 @@ def host_bytes(scene) -> int:
 
     On the CPU the fields are host memory too: the peak resident memory is about memory_bytes
     + host_bytes. On a GPU the fields are the device's and this is the host's alone."""
-    d, dd = scene.data, scene.derived
-    n = int(dd["n_beads"])
-    from ..physics.layout import role_bytes
-    sizes = role_bytes(d["time"]["precision"])
-    r, lo = sizes["real"], sizes["low"]
-    cells = 0
-    if "fluid" in d:
-        cells = 1
-        for c in d["fluid"]["cells"]:
-            cells *= int(c)
-    g, i = int("fluid" in d), int("intruder" in d)
-    ck = output_bytes(scene)["checkpoint"] - CHECKPOINT_HEADERS - DATASET_HEADER * (20 + 7 * g + 19 * i)
-    return int(HOST_BASELINE + HOST_RENDER * int("render" in d) + 80 * n + 2 * n * (4 * r + 6 * lo) + 8 * n + 5 * cells * r + ck
-               + i * 6 * n * lo + 18 * n)
+    n, cells, r, lo, g, i = _sizes(scene)
+    return int(HOST_BASELINE + HOST_RENDER * int("render" in scene.data) + 80 * n + 2 * n * (4 * r + 6 * lo)
+               + 8 * n + 5 * cells * r + _checkpoint_arrays(scene) + i * 6 * n * lo + 18 * n)
 
 
 def free_bytes(folder: str) -> int | None:

@@ -93,6 +93,13 @@ def field_bytes(table, precision: str) -> int:
     return total
 
 
+def on_cpu() -> bool:
+    """Whether Taichi runs on the CPU (x64 or arm64): the parts choose their CPU or GPU kernel
+    forms by it (Taichi must be initialised)."""
+    import taichi as ti
+    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+
+
 def allocate(owner, table):
     """Allocate the fields of ``table`` as attributes of ``owner`` (Taichi initialised; the
     roles "real" and "low" resolved by backend.precision())."""

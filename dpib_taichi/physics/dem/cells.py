@@ -45,13 +45,13 @@ cell_list, cell_id, cell_rank.
 import numpy as np
 import taichi as ti
 
-from ..layout import allocate
+from ..layout import allocate, on_cpu
 from . import constants, layout
 
 
 def scan_blocks() -> tuple:
     """The block sizes of the exclusive scans on the current arch (constants.SCAN_BLOCKS_*)."""
-    cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+    cpu = on_cpu()
     return constants.SCAN_BLOCKS_CPU if cpu else constants.SCAN_BLOCKS_GPU
 
 

@@ -43,7 +43,7 @@ import taichi as ti
 from .guards import BIG, F_INTRUDER, F_OVERFLOW, F_OVERLAP, I_OVERLAP
 from .laws import damping_coefficients, spring_dashpot
 
-from ..layout import allocate
+from ..layout import allocate, on_cpu
 from . import constants, layout
 from .cells import collect
 
@@ -59,7 +59,7 @@ class Forces:
         # blk_f, blk_t: the contact sum's partial sums, level by level (reduce_blocks: the
         # block sizes; None: constants.REDUCE_BLOCKS_CPU or _GPU by arch)
         if reduce_blocks is None:
-            cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+            cpu = on_cpu()
             reduce_blocks = constants.REDUCE_BLOCKS_CPU if cpu else constants.REDUCE_BLOCKS_GPU
         self.reduce_blocks = tuple(int(b) for b in reduce_blocks)
         allocate(self, layout.force_fields(N, body is not None, self.reduce_blocks))

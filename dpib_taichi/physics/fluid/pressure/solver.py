@@ -72,6 +72,7 @@ import taichi as ti
 
 from .fused import _mg_pack, _mg_serial_coarsen, _mg_serial_vcycle, _whole_solve
 from ....constants import FACES
+from ...layout import on_cpu
 from ..layout import SERIAL_BELOW, SERIAL_BELOW_GPU, coarse_levels  # (the memory estimate reads them there)
 from .krylov import _cg_direction, _cg_step, _jacobi_pair
 from .multigrid import _coarsen_coeffs, _mg_coarsest, _mg_down, _mg_up
@@ -217,7 +218,7 @@ class PressureSolver:
         self._d = ti.ndarray(float, shape)   # search direction
         self._q = ti.ndarray(float, shape)   # L d
         self._scal = ti.ndarray(float, (_NSCAL,))
-        cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        cpu = on_cpu()
         if serial_below is None:
             serial_below = SERIAL_BELOW if cpu else SERIAL_BELOW_GPU
         fine = _Level(shape, serial_below, f=self._r, x=self._z)
