@@ -1,21 +1,24 @@
 """Accuracy report: each reference case's error against the knob that controls it, and its cost.
 
-    python -m benchmarks.accuracy [--quick] [--cases NAME ...] [--no-f32] [--threads N] [--out DIR]
+    python -m benchmarks.accuracy [--quick] [--cases NAME ...] [--no-f32] [--no-mixed] [--threads N]
+                                  [--out DIR]
     python -m benchmarks.accuracy --rewrite [--out DIR]
 
 For every registered case (``CASES``; the set-ups and references live in dpib_taichi.validation)
 the script runs the case at several settings of its knob and records, per setting: the error
 against the case's reference, the wall seconds of the work that produces it (compilation
 excluded: each case warms its Taichi objects up first and reports that as `compile_s`) and,
-where beads move, particle-steps per second. Each case runs in f64 in this process and in f32
-in a child process (Taichi's precision is fixed per process; the child is this module with
-``--precision f32 --json-out FILE``). The observed order of each error series is the
+where beads move, particle-steps per second. Each case runs in f64 in this process, and in
+children at the other two precisions of ``time.precision``: ``mixed`` (f32 bead velocities,
+forces, spring histories and exchange coefficients; f64 positions, sums, gas and pressure) and
+``f32`` (Taichi's precision is fixed per process; a child is this module with ``--precision
+mixed|f32 --json-out FILE``). The observed order of each error series is the
 least-squares slope of log(error) against log(knob) over all its settings, positive when the
 error falls as the knob refines (dpib_taichi.validation.observed_order); it is shown next to
 the order the method promises.
 
 Writes, per case NAME, under DIR/accuracy/: ``report_NAME.csv`` (every row), ``report_NAME.md``
-(tables, f64 and f32 side by side), ``report_NAME.png`` (log-log error against wall seconds)
+(tables, the precisions side by side), ``report_NAME.png`` (log-log error against wall seconds)
 and ``report_NAME.json`` (the raw results, from which ``--rewrite`` redraws everything); and
 replaces the case's section of the results page DIR/accuracy.md. DIR: benchmarks/results, or
 benchmarks/results/quick with ``--quick`` (fewer settings, smaller grids, the cases marked
@@ -25,8 +28,10 @@ Adding a case is one function: decorate ``def my_case(ctx) -> list[dict]`` with
 ``@register("name", title=..., knob=..., promised=...)``; it returns series made by
 :func:`series` (rows of setting, error, wall_s, particle_steps_per_s and any extra columns)
 and reads ``ctx.quick`` and ``ctx.precision`` to pick its settings. ``full_only=True`` leaves a
-case out of quick mode (ten_cate, crater); ``f32_child=False`` leaves it out of the f32 child
-(crater: its runs are subprocesses of the CLI, and its f32 point is one of its own series).
+case out of quick mode (ten_cate, crater); ``f32_child=False`` leaves it out of both children
+(crater: its runs are subprocesses of the CLI, and its f32 and mixed points are its own series);
+``mixed_child=False`` out of the mixed child alone (a case with no "low" field, where mixed is
+f64 by construction: poisson, channel).
 """
 from __future__ import annotations
 
@@ -49,10 +54,11 @@ from benchmarks import harness
 from dpib_taichi.validation import observed_order
 
 PAGE = "accuracy"
+PRECISIONS = ("f64", "mixed", "f32")  # the report's columns, in this order
 PAGE_TITLE = "Accuracy and convergence"
 PAGE_INTRO = (
     "Each reference case of `dpib_taichi.validation` against the knob that controls its error, "
-    "in f64 and f32 (`python -m benchmarks.accuracy`). Order: the least-squares slope of "
+    "in f64, mixed and f32 (`time.precision`; `python -m benchmarks.accuracy`). Order: the least-squares slope of "
     "log(error) against log(knob) over all settings, positive when the error falls as the knob "
     "refines. Wall seconds exclude compilation. Per-case tables, CSV and plots: "
     "`accuracy/report_<case>.{md,csv,png}` beside this page.")
@@ -69,21 +75,23 @@ class Case:
     notes: str = ""
     f32_quick: bool = True  # also run in the f32 child in quick mode (cheap compiles only)
     full_only: bool = False  # not run in quick mode
-    f32_child: bool = True   # run in the f32 child at all (False: the case handles precision itself)
+    f32_child: bool = True   # run in the children at all (False: the case handles precision itself)
+    mixed_child: bool = True  # run in the mixed child (False: no "low" field, so mixed is f64)
 
 
 CASES: dict[str, Case] = {}
 
 
 def register(name: str, title: str, knob: str, promised: str, notes: str = "", f32_quick: bool = True,
-             full_only: bool = False, f32_child: bool = True):
+             full_only: bool = False, f32_child: bool = True, mixed_child: bool = True):
     """Decorator: add ``func(ctx) -> list of series`` to CASES under name (report order = order
     of registration). f32_quick = False leaves the case out of the f32 child in quick mode (every
     new grid compiles the flow solver again, several seconds each without a warm cache);
     full_only = True leaves it out of quick mode altogether; f32_child = False leaves it out of
-    the f32 child in every mode."""
+    the children in every mode; mixed_child = False out of the mixed child."""
     def deco(func):
-        CASES[name] = Case(name, title, knob, promised, func, notes, f32_quick, full_only, f32_child)
+        CASES[name] = Case(name, title, knob, promised, func, notes, f32_quick, full_only, f32_child,
+                           mixed_child)
         return func
     return deco
 
@@ -152,7 +160,8 @@ def binary_collision(ctx: Context):
                 "faces and p = 0 on z+, exact p = cos cos cos. 7-point finite volumes: second order "
                 "(tests/validation/test_poisson.py). MGPCG to relative residual 1e-10 (f64) or 1e-4 "
                 "(f32: its residual floor grows like n^2 times the f32 epsilon, so 128^3 is not "
-                "attempted in f32).")
+                "attempted in f32). Not run under mixed: the pressure solve is f64 there.",
+          mixed_child=False)
 def poisson(ctx: Context):
     from dpib_taichi import backend
     from dpib_taichi.physics.fluid.pressure import SolverNotConverged
@@ -191,7 +200,8 @@ def poisson(ctx: Context):
                 "predictor's round-off here (one ulp of v along the channel once the flow is near "
                 "steady), so the case tests the predictor, not the solver: MGPCG to 1e-10 in f64, to "
                 "1e-3 in f32, where a solve stalls on a round-off rhs at about 1e-7 n^2 of it "
-                "(2.5e-5 at n = 16, above the loader's f32 floor of 1e-5).", f32_quick=False)
+                "(2.5e-5 at n = 16, above the loader's f32 floor of 1e-5). Not run under mixed: "
+                "the gas and the pressure are f64 there.", f32_quick=False, mixed_child=False)
 def channel(ctx: Context):
     from dpib_taichi.validation import channel as case
     sizes = [4, 8, 16] if ctx.quick else [4, 8, 16, 32, 64]
@@ -460,7 +470,7 @@ def crater_point(out_dir: str, steps: int = 20, cells: int = 16, precision: str 
                 "of its series, |x/x_ref - 1| (signed_error keeps the sign; the reference row has "
                 "error None): time.dem_steps_per_collision 10 and 20 against 40 (16^3 gas cells, "
                 "f64); fluid.cells 12^3 against 16^3 (t_c/20, f64); time.precision f32 (setting 32) "
-                "against f64 (64), t_c/20 and 16^3 (the scene's defaults; that run is shared by the "
+                "and mixed (48) against f64 (64), t_c/20 and 16^3 (the scene's defaults; that run is shared by the "
                 "three series; the f32 run's pressure tolerance is its default, 1e-5, against 1e-8 "
                 "in f64). A small error says the observable has converged in that knob to within "
                 "the error, not that it agrees with an experiment. wall_s: the run file's "
@@ -471,7 +481,7 @@ def crater(ctx: Context):
     runs = {}
     base = tempfile.mkdtemp(prefix="dpib_accuracy_crater_")
     plan = [(s, 16, "f64") for s in CRATER_STEPS] + [(20, c, "f64") for c in CRATER_CELLS if c != 16] \
-        + [(20, 16, "f32")]
+        + [(20, 16, "mixed"), (20, 16, "f32")]
     for steps, cells, prec in plan:
         out = os.path.join(base, f"steps{steps}_cells{cells}_{prec}")
         r = crater_point(out, steps, cells, prec, threads=ctx.threads)
@@ -500,7 +510,8 @@ def crater(ctx: Context):
     what = {"final_depth": "final depth", "t_stop": "stopping time"}
     by_steps = rows([(s, 16, "f64") for s in CRATER_STEPS], (max(CRATER_STEPS), 16, "f64"), lambda k: k[0])
     by_cells = rows([(20, c, "f64") for c in CRATER_CELLS], (20, max(CRATER_CELLS), "f64"), lambda k: k[1])
-    by_prec = rows([(20, 16, "f32"), (20, 16, "f64")], (20, 16, "f64"), lambda k: 32 if k[2] == "f32" else 64)
+    bits = {"f32": 32, "mixed": 48, "f64": 64}
+    by_prec = rows([(20, 16, "f32"), (20, 16, "mixed"), (20, 16, "f64")], (20, 16, "f64"), lambda k: bits[k[2]])
     out = []
     for q in ("final_depth", "t_stop"):
         out.append(series(f"{what[q]} vs steps per t_c (against t_c/{max(CRATER_STEPS)})", "steps per t_c",
@@ -509,7 +520,7 @@ def crater(ctx: Context):
         out.append(series(f"{what[q]} vs gas cells (against {max(CRATER_CELLS)}^3)", "cells per direction",
                           "up", None, by_cells[q]))
     for q in ("final_depth", "t_stop"):
-        out.append(series(f"{what[q]}, f32 against f64", "float bits", "up", None, by_prec[q], fit=False))
+        out.append(series(f"{what[q]}, f32 and mixed against f64", "float bits", "up", None, by_prec[q], fit=False))
     shutil.rmtree(base, ignore_errors=True)
     return out
 
@@ -537,11 +548,12 @@ def run_cases(quick: bool, precision: str, names=None, log=print, threads=None) 
     return dict(precision=precision, quick=quick, compile_s=ctx.compile_s, case_wall_s=wall, cases=out)
 
 
-def f32_names(quick: bool, names=None) -> list:
-    """The cases the f32 child runs: those with f32_child; in quick mode only those with
-    f32_quick and not full_only. May be empty (then no child runs)."""
+def child_names(precision: str, quick: bool, names=None) -> list:
+    """The cases the child of ``precision`` ("f32" or "mixed") runs: those with f32_child (and
+    for mixed mixed_child); in quick mode only those with f32_quick and not full_only. May be
+    empty (then no child runs)."""
     names = list(names or CASES)
-    return [n for n in names if CASES[n].f32_child
+    return [n for n in names if CASES[n].f32_child and (precision != "mixed" or CASES[n].mixed_child)
             and (not quick or (CASES[n].f32_quick and not CASES[n].full_only))]
 
 
@@ -613,7 +625,7 @@ def write_case(name: str, by_prec: dict, meta: dict, out_dir: str):
         for r in all_rows:
             w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
 
-    precs = [p for p in ("f64", "f32") if p in by_prec]
+    precs = [p for p in PRECISIONS if p in by_prec]
     lines = [f"# {case.title}\n\n", f"    {meta['command']}\n\n", f"{meta['date']}; {meta['machine']}.\n\n",
              f"Knob: {case.knob}. Promised order: {case.promised}.\n\n", case.notes + "\n\n"]
     for p in precs:
@@ -658,7 +670,7 @@ def write_case(name: str, by_prec: dict, meta: dict, out_dir: str):
             if not pts:
                 continue
             ax.loglog([q[0] for q in pts], [q[1] for q in pts], marker=markers[i % len(markers)],
-                      linestyle="-" if p == "f64" else "--", color=f"C{i}",
+                      linestyle={"f64": "-", "mixed": ":"}.get(p, "--"), color=f"C{i}",
                       label=f"{ss['label']} ({p}, order {fitted_order(ss):.2f})")
             if p == precs[0]:
                 for q in pts:
@@ -678,7 +690,7 @@ def summary_markdown(name: str, by_prec: dict) -> str:
     """The case's rows of the results page: one per series, promised and fitted orders per
     precision, errors coarsest -> finest, wall and particle-steps/s ranges (f64)."""
     case = CASES[name]
-    precs = [p for p in ("f64", "f32") if p in by_prec]
+    precs = [p for p in PRECISIONS if p in by_prec]
     head = (["series", "knob: settings", "promised"] + [f"order {p}" for p in precs]
             + [f"error {p} (coarsest -> finest)" for p in precs] + [f"wall s {precs[0]}", f"particle-steps/s {precs[0]}"])
 
@@ -720,9 +732,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer settings, smaller grids")
     ap.add_argument("--cases", nargs="+", choices=list(CASES), default=None)
-    ap.add_argument("--precision", default="f64", choices=["f64", "f32"],
-                    help="this process's precision (f32: normally the child of an f64 run)")
+    ap.add_argument("--precision", default="f64", choices=list(PRECISIONS),
+                    help="this process's precision (mixed, f32: normally the children of an f64 run)")
     ap.add_argument("--no-f32", action="store_true", help="skip the f32 child")
+    ap.add_argument("--no-mixed", action="store_true", help="skip the mixed child")
     ap.add_argument("--arch", default="cpu")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--out", default=None, help="results folder (default benchmarks/results[/quick])")
@@ -751,10 +764,11 @@ def main(argv=None):
             json.dump(_jsonable(res), fh)
         return 0
     results = [json.loads(json.dumps(_jsonable(res)))]
-    child = f32_names(args.quick, args.cases)
-    if not args.no_f32 and args.precision == "f64" and child:
-        results.append(run_subprocess("f32", args.quick, child, args.threads, args.arch,
-                                      timeout=1800 if args.quick else 4 * 3600, log=log))
+    for prec, skip in (("mixed", args.no_mixed), ("f32", args.no_f32)):
+        child = child_names(prec, args.quick, args.cases)
+        if not skip and args.precision == "f64" and child:
+            results.append(run_subprocess(prec, args.quick, child, args.threads, args.arch,
+                                          timeout=1800 if args.quick else 4 * 3600, log=log))
     for name in results[0]["cases"]:
         by_prec = case_results(results, name)
         meta = dict(date=harness.today(), machine=machine, command=harness.command("accuracy", argv),
