@@ -14,7 +14,7 @@ velocities (+-0.05 m/s), and --warm flow steps run untimed first (Taichi compile
 timed steps solve a developed pressure problem.
 
 The same child script runs against this checkout (or the revision --this) and against a
-baseline: the package ``dpib_taichi`` of the git revision --baseline, exported with ``git archive`` into a temporary
+baseline: the package ``dpib_taichi`` of the git revision --baseline, exported with ``git archive`` (harness.export_revision) into a temporary
 folder and put first on PYTHONPATH. Rounds alternate (this, baseline, this, ...) so that a change
 of the machine's load hits both; each figure is the median over the rounds of the mean ms per step
 of a round. Ratio: this checkout / baseline.
@@ -131,25 +131,17 @@ def main(argv=None):
         ap.error("--baseline REV is required")
     from benchmarks import harness
     here = str(harness.ROOT)
-    rev = subprocess.run(["git", "rev-parse", "--short", args.baseline], cwd=here, capture_output=True,
-                         text=True)
-    if rev.returncode:
-        raise SystemExit(f"flow_step_cost: --baseline {args.baseline!r} is not a git revision here")
-    base_rev = rev.stdout.strip()
-    this_rev = subprocess.run(["git", "rev-parse", "--short", args.this or "HEAD"], cwd=here,
-                              capture_output=True, text=True).stdout.strip()
-    if not this_rev:
-        raise SystemExit(f"flow_step_cost: --this {args.this!r} is not a git revision here")
+    base_rev = harness.revision(args.baseline)
+    this_rev = harness.revision(args.this or "HEAD")
     dirty = args.this is None and subprocess.run(["git", "status", "--porcelain", "dpib_taichi"], cwd=here,
                                                  capture_output=True, text=True).stdout.strip()
     this_name = this_rev + (" + uncommitted changes" if dirty else "") + ("" if args.this else " (the checkout)")
     machine = harness.machine_line(threads=args.threads, precision="f64")
     rows = []
     with tempfile.TemporaryDirectory() as base, tempfile.TemporaryDirectory() as other:
-        subprocess.run(f"git archive {base_rev} dpib_taichi | tar -x -C {base}", shell=True, check=True, cwd=here)
+        harness.export_revision(base_rev, base)
         if args.this:
-            subprocess.run(f"git archive {this_rev} dpib_taichi | tar -x -C {other}", shell=True, check=True,
-                           cwd=here)
+            harness.export_revision(this_rev, other)
         mine = other if args.this else here
         for g in args.grids:
             got = {"this": [], "base": []}

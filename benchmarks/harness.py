@@ -105,6 +105,22 @@ def machine_line(arch: str | None = None, threads: int | None = None, precision:
     return ", ".join(parts)
 
 
+def revision(rev: str) -> str:
+    """The short hash of the git revision ``rev`` of this checkout; exits with a message if there
+    is none."""
+    p = subprocess.run(["git", "rev-parse", "--short", rev], cwd=ROOT, capture_output=True, text=True)
+    if p.returncode or not p.stdout.strip():
+        raise SystemExit(f"{rev!r} is not a git revision of {ROOT}")
+    return p.stdout.strip()
+
+
+def export_revision(rev: str, dest: str, paths=("dpib_taichi",)):
+    """The folders ``paths`` of the git revision ``rev`` into ``dest`` (``git archive``), so that a
+    benchmark can run that version with ``dest`` first on PYTHONPATH."""
+    archive = subprocess.run(["git", "archive", rev, *paths], cwd=ROOT, capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", dest], input=archive.stdout, check=True)
+
+
 def today() -> str:
     return datetime.date.today().isoformat()
 

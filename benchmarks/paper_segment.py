@@ -16,8 +16,11 @@
    scenes/paper/impact.toml with ``particles.from`` the tiled bed: gas (30 x 30 x 60 cells),
    the 1 cm intruder at 1.16 m/s half a millimetre above the bed, output; ``--steps`` DEM steps
    (several flow steps), a snapshot and a checkpoint at two thirds of them and at the end.
-3. **The same at 47,296 beads**: scenes/crater.toml (its cached bed) for ``--steps`` steps, the
-   reference of the cost per bead-step.
+3. **The same at 47,296 beads**, twice, for ``--steps`` steps each: the paper's scene on a
+   tiled bed of 47,296 beads in a 24 mm cube (12^3 gas cells of the paper's 2 mm, so the beads
+   per gas cell, the contact law, the packing and the intruder are the paper scene's: the
+   like-for-like reference of the cost per bead-step), and scenes/crater.toml (its cached bed:
+   1 mm beads, 16^3 cells, the project's laptop case).
 
 Each run is a child process with Taichi's kernel profiler on (TI_KERNEL_PROFILER=1), its bed
 prepared before it. Reported: the peak resident memory of the process (getrusage) against
@@ -50,6 +53,7 @@ ROOT = harness.ROOT
 SOURCE = ROOT / "scenes" / "study" / "gas_size" / "bed_05mm.toml"
 BOX = (0.06, 0.06, 0.12)
 COUNT = 2_160_000
+SMALL, SMALL_BOX, SMALL_CELLS = 47_296, (0.024, 0.024, 0.024), (12, 12, 12)  # the like-for-like 47k
 PHASES = {  # module (under dpib_taichi/) -> phase
     "physics/dem/forces.py": "DEM forces", "physics/dem/laws.py": "DEM forces",
     "physics/dem/integration.py": "DEM integration", "physics/dem/lists.py": "lists and binning",
@@ -207,17 +211,19 @@ def run_child(scene: str, out: str, overrides: list, threads: int | None, arch: 
 
 
 # ----------------------------------------------------------------------------- main
-def segment_scene(folder: Path, bed: Path, steps: int) -> Path:
-    """A scene extending scenes/paper/impact.toml on the tiled bed, ``steps`` DEM steps long."""
+def segment_scene(folder: Path, bed: Path, steps: int, box=BOX, cells=None, name="segment.toml") -> Path:
+    """A scene extending scenes/paper/impact.toml on the tiled bed, ``steps`` DEM steps long, in
+    ``box`` (with cells: that gas grid, else the paper's)."""
     from dpib_taichi.scene.load import load_scene
     dt = load_scene(str(ROOT / "scenes" / "paper" / "impact.toml"), place=False).derived["dt"]
     text = (f'# benchmarks/paper_segment.py: the paper\'s impact on a tiled bed, {steps} DEM steps\n'
             f'extends = {str(ROOT / "scenes" / "paper" / "impact.toml")!r}\n'
             'without = ["particles.prepare", "render"]\nname = "paper_segment"\n\n'
-            f'[domain]\nsize = {list(BOX)}\n\n[particles]\nfrom = {str(bed)!r}\ndensity = 2500.0\n\n'
+            f'[domain]\nsize = {list(box)}\n\n[particles]\nfrom = {str(bed)!r}\ndensity = 2500.0\n\n'
+            + (f'[fluid]\ncells = {list(cells)}\n\n' if cells else '') +
             f'[time]\nend = {steps * dt!r}\n\n'
             f'[output]\nsnapshot_interval = {(2 * steps // 3) * dt!r}\nplots = false\n')
-    path = folder / "segment.toml"
+    path = folder / name
     path.write_text(text)
     return path
 
@@ -232,22 +238,29 @@ def main(argv=None) -> int:
     ap.add_argument("--source", default=str(SOURCE), help="the bed scene tiled (0.5 mm beads)")
     ap.add_argument("--out", default=str(harness.CACHE / "paper_segment"), help="working folder")
     ap.add_argument("--results", default=None, help="the results folder (default benchmarks/results)")
-    ap.add_argument("--skip-small", action="store_true", help="no 47k run")
+    ap.add_argument("--skip-small", action="store_true", help="no 47k runs")
     a = ap.parse_args(argv)
     info = harness.machine()
     work = Path(a.out).resolve()
     work.mkdir(parents=True, exist_ok=True)
     from dpib_taichi.runner import ensure_bed
-    bed = work / f"bed_{a.count}.h5"
-    if not bed.exists():
-        src = ensure_bed(a.source, arch=a.arch, threads=a.threads)
-        t0 = time.perf_counter()
-        rep = tile_bed(src, str(bed), count=a.count)
-        print(f"tiled bed: {rep['beads']} beads, surface at {rep['bed_height']:.4g} m, solid fraction "
-              f"{rep['solid_fraction']:.3f} ({time.perf_counter() - t0:.0f} s)")
-    scene = segment_scene(work, bed, a.steps)
+
+    def tiled(count, box, tag=""):
+        bed = work / f"bed_{count}{tag}.h5"
+        if not bed.exists():
+            src = ensure_bed(a.source, arch=a.arch, threads=a.threads)
+            t0 = time.perf_counter()
+            rep = tile_bed(src, str(bed), count=count, box=box)
+            print(f"tiled bed: {rep['beads']} beads in {box}, surface at {rep['bed_height']:.4g} m, solid "
+                  f"fraction {rep['solid_fraction']:.3f} ({time.perf_counter() - t0:.0f} s)")
+        return bed
+    scene = segment_scene(work, tiled(a.count, BOX), a.steps)
     runs = {}
     if not a.skip_small:
+        small = segment_scene(work, tiled(SMALL, SMALL_BOX, "_cube"), a.steps, SMALL_BOX, SMALL_CELLS,
+                              "segment_small.toml")
+        runs["paper scene (47k)"] = run_child(str(small), str(work / "segment_small"), [], a.threads, a.arch)
+        print("paper scene at 47k done", flush=True)
         from dpib_taichi.scene.load import load_scene
         dt = load_scene(str(ROOT / "scenes" / "crater.toml"), place=False).derived["dt"]
         crater = work / "crater.toml"  # scenes/crater.toml without its renderer (not a physics cost)
@@ -286,15 +299,18 @@ def main(argv=None) -> int:
          for k, r in runs.items()])
     body = ("The paper's impact (scenes/paper/impact.toml: gas on 30 x 30 x 60 cells, the 1 cm intruder at "
             "1.16 m/s, output) on a tiled bed of 2.16 million 0.5 mm beads, for a segment of "
-            f"{a.steps} DEM steps with a snapshot and a checkpoint, against scenes/crater.toml (47,296 "
-            "1 mm beads, 16^3 cells) for as many steps. Phases: Taichi's kernel profiler over the "
+            f"{a.steps} DEM steps with a snapshot and a checkpoint, against the same scene on 47,296 "
+            "beads of the same tiles in a 24 mm cube (12^3 cells of the paper's 2 mm: the like-for-like "
+            "reference) and scenes/crater.toml (47,296 1 mm beads, 16^3 cells) for as many steps. Phases: Taichi's kernel profiler over the "
             "stepping after the first step (which compiles), the kernels grouped by the module that "
             "defines them; output: the run file's output_seconds; host: the stepping wall time less "
             "both. Memory: the process's peak resident memory against `dpib check`'s estimate.\n\n" + mem + "\n" + harness.markdown_table(header, rows))
-    if len(runs) == 2:
-        small, big = (1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]) for r in runs.values())
-        body += (f"\nCost per bead-step at {a.count / 1e6:.3g} M beads / at 47 k: {big / small:.2f} "
-                 f"({big:.1f} against {small:.1f} ns).\n")
+    cost = {k: 1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]) for k, r in runs.items()}
+    big = cost[f"paper ({a.count / 1e6:.3g}M)"]
+    for k in ("paper scene (47k)", "crater (47k)"):
+        if k in cost:
+            body += (f"\nCost per bead-step at {a.count / 1e6:.3g} M beads / {k}: {big / cost[k]:.2f} "
+                     f"({big:.1f} against {cost[k]:.1f} ns).\n")
     cmd = harness.command("paper_segment", argv)
     arch = "x64" if a.arch == "cpu" else a.arch
     machine = harness.machine_line(arch, a.threads, "f64", info=info)
