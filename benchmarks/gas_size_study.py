@@ -144,6 +144,57 @@ def _cost(out: Path, sizes) -> tuple[list, float]:
     return rows, total
 
 
+REGIME_V = 3.0        # the run whose snapshot shows the drag regime
+REGIME_SNAPSHOT = 1   # its second snapshot: the same step (2696) at every size, mid-penetration
+
+
+def _regime_section(out: Path, sizes, tables) -> str:
+    """Bed and drag regime per size (gas_effect module docstring): the bed's solid fraction and
+    Kozeny-Carman factor K, the growth of the impulse-weighted ratio from the size above that
+    Darcy drag gives at those K (2 K_above / K: the gas force at a given slip goes as
+    1 / (K d^2), the contact force as d^2), the measured growth, and the drag regime near the
+    sphere in one snapshot of the 3 m/s run with gas."""
+    import h5py
+
+    from dpib_taichi import bedcache
+    from dpib_taichi.analysis import gas_effect as ge
+    from dpib_taichi.scene.load import load_scene
+    fmt = harness.fmt
+    rows, prev = [], None
+    for s in sizes:
+        with h5py.File(bedcache.bed_path(load_scene(str(SCENES / f"bed_{s}.toml"))), "r") as f:
+            phi = float(f.attrs["solid_fraction"])
+        K = ge.kozeny(phi)
+        imp = {row["v0"]: row["ratio_impulse"] for row in tables[s]}
+        run = folder(out, s, "gas", REGIME_V)
+        snaps = sorted((run / "snapshots").glob("*.h5")) if (run / "snapshots").exists() else []
+        reg = None
+        if len(snaps) > REGIME_SNAPSHOT and REGIME_V in imp:
+            sc = load_scene(str(scene(s, "gas")), place=False)
+            reg = ge.drag_regime(snaps[REGIME_SNAPSHOT], float(sc.derived["d_mean"]), sc.data["fluid"]["density"],
+                                 sc.data["fluid"]["viscosity"], sc.data["domain"]["size"])
+        darcy = measured = math.nan
+        if prev is not None:
+            darcy = 2.0 * prev[0] / K
+            if REGIME_V in imp and REGIME_V in prev[1]:
+                measured = imp[REGIME_V] / prev[1][REGIME_V]
+        rows.append([LABELS[s], fmt(phi, ".3f"), fmt(K, ".4f"), fmt(darcy, ".2f"), fmt(measured, ".2f"),
+                     "-" if reg is None else f"{1e3 * reg['time']:.1f}",
+                     "-" if reg is None else fmt(reg["slip"], ".3f"), "-" if reg is None else fmt(reg["re_p"], ".2f"),
+                     "-" if reg is None else fmt(100 * reg["inertial"], ".1f")])
+        prev = (K, imp)
+    return ("### Bed and drag regime\n\n"
+            "Darcy growth: 2 K_above / K, the growth of the impulse-weighted F_gas/F_contact from the size "
+            "above if the gas force at a given slip went as 1 / (K d^2) and the contact force as d^2 "
+            f"(K = (1 - phi)^3 / phi^2 of the prepared bed). Measured: the same growth at {REGIME_V:g} m/s. "
+            f"Near the sphere: the {REGIME_V:g} m/s run with gas, its snapshot {REGIME_SNAPSHOT} (the same step at "
+            "every size), gas cells of voidage below 0.8 within a diameter of the sphere's surface "
+            "(analysis.gas_effect.drag_regime).\n\n"
+            + harness.markdown_table(
+                ["size", "bed solid fraction", "K", "Darcy growth", "measured growth", "snapshot t (ms)",
+                 "mean slip near the sphere (m/s)", "mean Re_p", "Ergun inertial / viscous (%)"], rows))
+
+
 def _spread(row: dict) -> str:
     """The Fig. 11 ratio's median (10-90% range), "-" without a pair."""
     if not math.isfinite(row["R_median"]):
@@ -197,6 +248,7 @@ def report(out: Path, results: Path, measured: str, argv, log=print) -> int:
              "depth no gas (mm)", "depth change (mm)", "t_stop gas (ms)", "t_stop no gas (ms)",
              "t_stop change (ms)", "Fig. 11 ratio, median (10-90%)", "Fig. 11 impulse ratio",
              "floor clearance at the stop (D)"], rows))
+    body.append(_regime_section(out, sizes, tables))
     figs = [ge.figure_direct(direct, figdir / "direct_ratio.png"),
             ge.figure_total(total, figdir / "total_ratio.png", control=control),
             ge.figure_stop_depth(stop, figdir / "stop_depth.png"),

@@ -17,6 +17,14 @@ out: no drag on the beads, no gas force on the intruder. The quantities, in the 
   given smoothed: both forces averaged over a window of ``SMOOTH_WINDOW sqrt(D / g)`` before
   the ratio. Summaries: the median of the smoothed R and its 10-90% range, and the impulse
   ratio ``int |F_with| dt / int |F_without| dt`` over the common penetration.
+- **Bed and drag regime** (why the direct effect grows as it does): the prepared bed's
+  solid fraction phi and its Kozeny-Carman factor ``K = (1 - phi)^3 / phi^2`` (Darcy drag at a
+  given slip goes as 1 / (K d^2)); and, in one snapshot of a run with gas, over the gas cells
+  near the sphere (voidage below 0.8, centres within a diameter of its surface, holding beads),
+  the mean slip ``|u - v_beads|`` (u the cell's gas velocity, v_beads its beads' mean velocity),
+  the mean particle Reynolds number ``Re_p = rho_g eps |slip| d / mu`` and the mean ratio of
+  Ergun's inertial term to its viscous one, ``1.75 rho_g eps |slip| d / (150 (1 - eps) mu)``
+  (:func:`drag_regime`).
 - **Stopping time and depth** (Figs. 6 and 7): ``t_stop`` (the first zero crossing of v,
   the paper's definition) and the depth at that moment, ``d = -z(t_stop)`` (the deepest
   point; the runs of the study end shortly after the stop, so the end of the record is not
@@ -61,6 +69,37 @@ class Run:
 def load(path) -> Run:
     data = load_run(path)
     return Run(data=data, k=run_kinematics(data))
+
+
+def kozeny(phi: float) -> float:
+    """Kozeny-Carman's permeability factor (1 - phi)^3 / phi^2 of a packing of solid fraction phi."""
+    return (1.0 - phi) ** 3 / phi ** 2
+
+
+def drag_regime(snapshot, d: float, rho_g: float, mu: float, box) -> dict:
+    """The drag regime near the sphere in one snapshot file (module docstring): cells, mean
+    slip (m/s), mean Re_p and the mean Ergun inertial / viscous ratio; d the mean bead
+    diameter, box the domain's size (m; the gas cells are box / shape of the voidage)."""
+    import h5py
+    with h5py.File(snapshot, "r") as f:
+        u, eps = np.asarray(f["fluid/velocity"]), np.asarray(f["fluid/voidage"])
+        x, v = np.asarray(f["particles/position"]), np.asarray(f["particles/velocity"])
+        centre, radius = np.asarray(f["intruder/position"]), float(np.asarray(f["intruder/radius"]))
+        t = float(f.attrs["time"])
+    n = np.array(eps.shape)
+    h = np.asarray(box, float) / n
+    cell = np.ravel_multi_index(np.clip((x / h).astype(int), 0, n - 1).T, n)
+    count = np.bincount(cell, minlength=n.prod()).reshape(n)
+    v_mean = np.stack([np.bincount(cell, weights=v[:, c], minlength=n.prod()).reshape(n)
+                       for c in range(3)], axis=-1) / np.maximum(count, 1)[..., None]
+    slip = np.linalg.norm(u - v_mean, axis=-1)
+    centres = (np.indices(n).transpose(1, 2, 3, 0) + 0.5) * h
+    gap = np.linalg.norm(centres - centre, axis=-1) - radius
+    near = (eps < 0.8) & (gap > 0.0) & (gap < 2.0 * radius) & (count > 0)
+    e, w = eps[near], slip[near]
+    return dict(time=t, cells=int(near.sum()), slip=float(w.mean()),
+                re_p=float((rho_g * e * w * d / mu).mean()),
+                inertial=float((1.75 * rho_g * e * w * d / (150.0 * (1.0 - e) * mu)).mean()))
 
 
 def stop_depth(r: Run) -> float:

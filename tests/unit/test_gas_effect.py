@@ -88,3 +88,31 @@ def test_figures_are_written(tmp_path):
              ge.figure_total({"size": {V0: (a, b)}}, tmp_path / "t.png", control={"size": (b, b)}),
              ge.figure_stop_depth(rows, tmp_path / "s.png"), ge.figure_summary(rows, tmp_path / "u.png")]
     assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_drag_regime_on_a_uniform_snapshot(tmp_path):
+    """Reference: a snapshot with uniform voidage 0.4, gas moving at U = 0.3 m/s upward through
+    beads at rest, one bead per cell, a sphere in the middle: every near cell has slip U, so
+    Re_p = rho eps U d / mu and the Ergun ratio 1.75 rho eps U d / (150 (1 - eps) mu) exactly
+    (1e-12 relative); the near cells are those whose centres lie within a diameter of the
+    sphere's surface (counted here by the same rule)."""
+    import h5py
+    n, L, d, U, eps = 12, 0.012, 1e-3, 0.3, 0.4
+    h = L / n
+    c = (np.indices((n, n, n)).reshape(3, -1).T + 0.5) * h
+    centre, radius = np.array([0.006, 0.006, 0.006]), 0.002
+    path = tmp_path / "snap.h5"
+    with h5py.File(path, "w") as f:
+        u = np.zeros((n, n, n, 3))
+        u[..., 2] = U
+        f["fluid/velocity"], f["fluid/voidage"] = u, np.full((n, n, n), eps)
+        f["particles/position"], f["particles/velocity"] = c, np.zeros_like(c)
+        f["intruder/position"], f["intruder/radius"] = centre, radius
+        f.attrs["time"] = 0.01
+    r = ge.drag_regime(path, d, 1.2, 1.8e-5, (L, L, L))
+    gap = np.linalg.norm(c - centre, axis=1) - radius
+    assert r["cells"] == int(((gap > 0) & (gap < 2 * radius)).sum()) > 0
+    assert r["slip"] == pytest.approx(U, rel=1e-12)
+    assert r["re_p"] == pytest.approx(1.2 * eps * U * d / 1.8e-5, rel=1e-12)
+    assert r["inertial"] == pytest.approx(1.75 * 1.2 * eps * U * d / (150 * 0.6 * 1.8e-5), rel=1e-12)
+    assert ge.kozeny(0.6) == pytest.approx(0.4 ** 3 / 0.36, rel=1e-12)
