@@ -307,10 +307,14 @@ def main(argv=None) -> int:
             "both. Memory: the process's peak resident memory against `dpib check`'s estimate.\n\n" + mem + "\n" + harness.markdown_table(header, rows))
     cost = {k: 1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]) for k, r in runs.items()}
     big = cost[f"paper ({a.count / 1e6:.3g}M)"]
+    kern = {k: 1e9 * sum(v for p, v in per[k].items() if p in ORDER) / (r["derived.n_beads"] * r["steps"])
+            for k, r in runs.items()}  # the kernels alone: the stepping less the output and the host
+    kbig = kern[f"paper ({a.count / 1e6:.3g}M)"]
     for k in ("paper scene (47k)", "crater (47k)"):
         if k in cost:
             body += (f"\nCost per bead-step at {a.count / 1e6:.3g} M beads / {k}: {big / cost[k]:.2f} "
-                     f"({big:.1f} against {cost[k]:.1f} ns).\n")
+                     f"({big:.1f} against {cost[k]:.1f} ns); the kernels alone: {kbig / kern[k]:.2f} "
+                     f"({kbig:.1f} against {kern[k]:.1f} ns).\n")
     cmd = harness.command("paper_segment", argv)
     arch = "x64" if a.arch == "cpu" else a.arch
     machine = harness.machine_line(arch, a.threads, "f64", info=info)
