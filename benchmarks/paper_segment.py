@@ -22,14 +22,17 @@
    like-for-like reference of the cost per bead-step), and scenes/crater.toml (its cached bed:
    1 mm beads, 16^3 cells, the project's laptop case).
 
-Each run is a child process with Taichi's kernel profiler on (TI_KERNEL_PROFILER=1), its bed
-prepared before it. Reported: the peak resident memory of the process (getrusage) against
+Each case runs twice, each time in a child process with its bed prepared before it: without
+Taichi's kernel profiler (the stepping wall time and the peak memory: the profiler adds a cost to
+every launch, 8 ms a step at 47k beads), then with it (TI_KERNEL_PROFILER=1, the phases).
+Reported: the peak resident memory of the process (getrusage) against
 ``dpib check``'s estimate, the fields and the host's part at a flush (output/space.py
 host_bytes); the wall time by phase: the kernels grouped by the module that defines them (DEM forces
 and integration, neighbour lists and binning, reorder, guards and sums, gas-bead exchange, gas
 predictor and correction, pressure solve, immersed boundary, transfers to the host), the output
-(the run file's ``output_seconds``) and the host's share (the stepping wall time less the
-kernels and the output: Python, launches, reads); and the cost per bead-step. The table goes to
+(the run file's ``output_seconds``) and the host's share (the profiled stepping wall time less
+the kernels and the output: Python, launches, reads, the profiler); and the cost per bead-step,
+of the whole step and of the kernels alone. The table goes to
 DIR/paper_segment.md (default benchmarks/results).
 """
 from __future__ import annotations
@@ -189,9 +192,11 @@ def phases(table: str) -> dict:
     return out
 
 
-def run_child(scene: str, out: str, overrides: list, threads: int | None, arch: str = "cpu") -> dict:
+def run_child(scene: str, out: str, overrides: list, threads: int | None, arch: str = "cpu",
+              profile: bool = True) -> dict:
     """The segment in a child process (its bed prepared here first, so that the profile and the
-    peak memory are the segment's alone); its RESULT with the host estimate of output/space.py."""
+    peak memory are the segment's alone), with the kernel profiler on or off; its RESULT with the
+    host estimate of output/space.py."""
     from dpib_taichi.output.space import host_bytes
     from dpib_taichi.runner import ensure_scene_bed
     from dpib_taichi.scene.load import load_scene
@@ -199,7 +204,7 @@ def run_child(scene: str, out: str, overrides: list, threads: int | None, arch: 
     ensure_scene_bed(scene, sc, arch, threads, print)
     code = ("import sys; from benchmarks.paper_segment import child; "
             f"child({scene!r}, {out!r}, {overrides!r}, {threads!r}, {arch!r})")
-    env = dict(os.environ, TI_KERNEL_PROFILER="1")
+    env = dict(os.environ, TI_KERNEL_PROFILER="1" if profile else "0")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT)
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
     if p.returncode != 0 or not lines:
@@ -256,37 +261,49 @@ def main(argv=None) -> int:
         return bed
     scene = segment_scene(work, tiled(a.count, BOX), a.steps)
     runs = {}
+
+    def twice(path, out, overrides):
+        """The run without the profiler (its stepping wall time and peak memory: the profiler adds
+        a cost per launch), then with it (the phases)."""
+        plain = run_child(path, out, overrides, a.threads, a.arch, profile=False)
+        r = run_child(path, out, overrides, a.threads, a.arch, profile=True)
+        r.update(profiled_wall=r["wall_seconds"], wall_seconds=plain["wall_seconds"], peak_rss=plain["peak_rss"])
+        return r
     if not a.skip_small:
         small = segment_scene(work, tiled(SMALL, SMALL_BOX, "_cube"), a.steps, SMALL_BOX, SMALL_CELLS,
                               "segment_small.toml")
-        runs["paper scene (47k)"] = run_child(str(small), str(work / "segment_small"), [], a.threads, a.arch)
+        runs["paper scene (47k)"] = twice(str(small), str(work / "segment_small"), [])
         print("paper scene at 47k done", flush=True)
         from dpib_taichi.scene.load import load_scene
         dt = load_scene(str(ROOT / "scenes" / "crater.toml"), place=False).derived["dt"]
         crater = work / "crater.toml"  # scenes/crater.toml without its renderer (not a physics cost)
         crater.write_text(f'extends = {str(ROOT / "scenes" / "crater.toml")!r}\nwithout = ["render"]\n'
                           'name = "crater_segment"\n')
-        runs["crater (47k)"] = run_child(str(crater), str(work / "crater"),
+        runs["crater (47k)"] = twice(str(crater), str(work / "crater"),
                                          [f"time.end={a.steps * dt!r}", f"output.snapshot_interval={(2 * a.steps // 3) * dt!r}",
-                                          "output.plots=false"], a.threads, a.arch)
+                                          "output.plots=false"])
         print("crater done", flush=True)
-    runs[f"paper ({a.count / 1e6:.3g}M)"] = run_child(str(scene), str(work / "segment"), [], a.threads, a.arch)
+    runs[f"paper ({a.count / 1e6:.3g}M)"] = twice(str(scene), str(work / "segment"), [])
     header = ["phase"] + [f"{k}: s" for k in runs] + [f"{k}: ns / bead-step" for k in runs]
     per = {}
     for k, r in runs.items():
         ph = phases(r["table"])
         kern = sum(ph.values())
         ph["output (flushes)"] = r["output_seconds"]
-        ph["host (Python, launches, reads)"] = max(0.0, r["wall_seconds"] - kern - r["output_seconds"])
+        ph["host (Python, launches, reads, the profiler)"] = max(0.0, r["profiled_wall"] - kern - r["output_seconds"])
         per[k] = ph
-    names = [p for p in ORDER if any(p in v for v in per.values())] + ["output (flushes)", "host (Python, launches, reads)"]
+    names = [p for p in ORDER if any(p in v for v in per.values())] + ["output (flushes)",
+                                                                         "host (Python, launches, reads, the profiler)"]
     rows = []
     for p in names:
         row = [p] + [harness.fmt(per[k].get(p, 0.0), ".2f") for k in runs]
         row += [harness.fmt(1e9 * per[k].get(p, 0.0) / (r["derived.n_beads"] * r["steps"]), ".1f")
                 for k, r in runs.items()]
         rows.append(row)
-    rows.append(["stepping wall time (first step excluded)"] + [harness.fmt(r["wall_seconds"], ".1f") for r in runs.values()]
+    rows.append(["stepping wall time, profiled"] + [harness.fmt(r["profiled_wall"], ".1f") for r in runs.values()]
+                + [harness.fmt(1e9 * r["profiled_wall"] / (r["derived.n_beads"] * r["steps"]), ".1f") for r in runs.values()])
+    rows.append(["stepping wall time, no profiler (first step excluded)"]
+                + [harness.fmt(r["wall_seconds"], ".1f") for r in runs.values()]
                 + [harness.fmt(1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]), ".1f") for r in runs.values()])
     mem = harness.markdown_table(
         ["run", "beads", "steps", "flow steps", "first step s (compile)", "peak RSS (GiB)",
@@ -303,8 +320,11 @@ def main(argv=None) -> int:
             "beads of the same tiles in a 24 mm cube (12^3 cells of the paper's 2 mm: the like-for-like "
             "reference) and scenes/crater.toml (47,296 1 mm beads, 16^3 cells) for as many steps. Phases: Taichi's kernel profiler over the "
             "stepping after the first step (which compiles), the kernels grouped by the module that "
-            "defines them; output: the run file's output_seconds; host: the stepping wall time less "
-            "both. Memory: the process's peak resident memory against `dpib check`'s estimate.\n\n" + mem + "\n" + harness.markdown_table(header, rows))
+            "defines them; output: the run file's output_seconds; host: the profiled run's stepping wall "
+            "time less both (the profiler's own cost per launch included). Each case runs twice: without "
+            "the profiler for the stepping wall time, the cost per bead-step and the peak memory, then "
+            "with it for the phases. Memory: the process's peak resident memory against `dpib check`'s "
+            "estimate.\n\n" + mem + "\n" + harness.markdown_table(header, rows))
     cost = {k: 1e9 * r["wall_seconds"] / (r["derived.n_beads"] * r["steps"]) for k, r in runs.items()}
     big = cost[f"paper ({a.count / 1e6:.3g}M)"]
     kern = {k: 1e9 * sum(v for p, v in per[k].items() if p in ORDER) / (r["derived.n_beads"] * r["steps"])
