@@ -37,7 +37,8 @@
 # bigbed 300 (the BEADS_BIG lattice bed relaxed on the GPU, saved to benchmarks/.cache whole or
 # not at all, so that a rerun finds it), bigbench 600 (one timed run from that bed), segment 600
 # (benchmarks/paper_segment.py: scenes/paper/impact.toml on a tiled bed of SEG_COUNT beads with gas,
-# intruder and output, its phases by Taichi's kernel profiler, against the crater scene).
+# intruder and output, run once without and once with Taichi's kernel profiler for its phases;
+# --skip-small: the 47k references are CPU work and would not fit the stage's 600 s).
 # Exit status: 0 when every stage that ran passed, 1 otherwise, 2 when Taichi cannot start.
 #
 # A dry run on a machine without a GPU (checks this script, not the GPU):
@@ -179,5 +180,5 @@ stage bigbench 600 "$PY" -m benchmarks.dem_throughput --arch "$ARCH" --beads "$B
 # the paper's scene end to end (gas, intruder, output) on a tiled bed: its first run prepares
 # scenes/study/gas_size/bed_05mm.toml (94,593 beads) into the bed cache to tile from
 stage segment 600 "$PY" -m benchmarks.paper_segment --arch "$ARCH" --count "$SEG_COUNT" --steps "$SEG_STEPS" \
-  --out "$OUT_DIR/segment_work" --results "$OUT_DIR"
+  --skip-small --out "$OUT_DIR/segment_work" --results "$OUT_DIR"
 exit $RC
