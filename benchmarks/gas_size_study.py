@@ -64,6 +64,13 @@ def points(sizes) -> list:
     return [(size, kind, v) for kind, v in order for size in sizes]
 
 
+def bed_file(size: str) -> str:
+    """The cached bed.h5 of the size's bed scene (bedcache.bed_path; it may not exist yet)."""
+    from dpib_taichi import bedcache
+    from dpib_taichi.scene.load import load_scene
+    return bedcache.bed_path(load_scene(str(SCENES / f"bed_{size}.toml")))
+
+
 def folder(out: Path, size: str, kind: str, v0: float) -> Path:
     return out / size / kind / f"v={v0:.7g}"
 
@@ -120,8 +127,6 @@ def _cost(out: Path, sizes) -> tuple[list, float]:
     """Per size: runs, stepping + compile seconds of the run files, and the bed's; the total."""
     import h5py
 
-    from dpib_taichi import bedcache
-    from dpib_taichi.scene.load import load_scene
     rows, total = [], 0.0
     for size in sizes:
         n, secs = 0, 0.0
@@ -132,7 +137,7 @@ def _cost(out: Path, sizes) -> tuple[list, float]:
                     if str(f.attrs.get("status", "")) == "finished":
                         n += 1
                         secs += float(f.attrs["wall_seconds"]) + float(f.attrs["compile_seconds"])
-        bed = bedcache.bed_path(load_scene(str(SCENES / f"bed_{size}.toml")))
+        bed = bed_file(size)
         bed_s = math.nan
         run = os.path.join(os.path.dirname(bed), "run.h5")
         if os.path.exists(run):
@@ -156,13 +161,12 @@ def _regime_section(out: Path, sizes, tables) -> str:
     sphere in one snapshot of the 3 m/s run with gas."""
     import h5py
 
-    from dpib_taichi import bedcache
     from dpib_taichi.analysis import gas_effect as ge
     from dpib_taichi.scene.load import load_scene
     fmt = harness.fmt
     rows, prev = [], None
     for s in sizes:
-        with h5py.File(bedcache.bed_path(load_scene(str(SCENES / f"bed_{s}.toml"))), "r") as f:
+        with h5py.File(bed_file(s), "r") as f:
             phi = float(f.attrs["solid_fraction"])
         K = ge.kozeny(phi)
         imp = {row["v0"]: row["ratio_impulse"] for row in tables[s]}
