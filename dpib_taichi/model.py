@@ -21,7 +21,7 @@ every step index that is a multiple of n_sub:
 
 With [intruder] (physics/intruder.py, coupling/ib.py) the intruder advances in lockstep with
 the beads inside the DEM step (its kick-drift after the beads', its bead and wall contacts
-summed after the bead forces, its kick before the beads'), and with [fluid] step 3 is the
+summed after the bead forces, then its kick, in the same launch), and with [fluid] step 3 is the
 immersed-boundary step instead: predict, n_md forcing passes (each force, spread,
 re-predict), project, then F_fluid (the IB reaction plus the internal-fluid term and
 buoyancy), held over the substeps like the bead drag. Without [intruder] none of this is
@@ -145,13 +145,13 @@ class Model:
         self.step_index += 1
 
     def advance(self, k: int):
-        """k steps of step(). Without an intruder (whose kicks sit between the bead kicks) and
-        with moving beads, the DEM steps between two events (a reorder, a flow step, the end)
-        run fused (DEM.advance: the same bits, one sweep and one parallel launch fewer per
-        step); a flow step reads the beads only at a step boundary, where each fused run
-        ends, and the gas force it leaves (f_ext) is held over its substeps either way. The
-        state inside a fused run is not a step boundary, so nothing may read it."""
-        if self.body is not None or self.fixed:
+        """k steps of step(). With moving beads, the DEM steps between two events (a reorder, a
+        flow step, the end) run fused (DEM.advance: the same bits, one sweep of the beads and
+        some launches fewer per step); a flow step reads the beads and the intruder only at a
+        step boundary, where each fused run ends, and the gas forces it leaves (f_ext, the
+        intruder's f_fluid) are held over its substeps either way. The state inside a fused
+        run is not a step boundary, so nothing may read it."""
+        if self.fixed:
             for _ in range(k):
                 self.step()
             return

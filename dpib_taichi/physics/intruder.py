@@ -178,15 +178,20 @@ class Intruder:
         if self.mode_f[None] != 1:
             self.x[None] += dt * self.v[None]
 
-    @ti.kernel
-    def kick_drift(self, dt: float):
-        """V += (dt/2) A, Omega += (dt/2) alpha (free only); X += dt V (free, prescribed);
-        vp = V + (dt/2) A, wp likewise. Reads f_contact, t_contact, f_fluid, t_fluid, v, w;
-        writes v, w, x, vp, wp."""
+    @ti.func
+    def _kick_drift(self, dt):
         dv, dw = self._kick(dt)
         self._drift(dt)
         self.vp[None] = self.v[None] + dv
         self.wp[None] = self.w[None] + dw
+
+    @ti.kernel
+    def kick_drift(self, dt: float):
+        """V += (dt/2) A, Omega += (dt/2) alpha (free only); X += dt V (free, prescribed);
+        vp = V + (dt/2) A, wp likewise. Reads f_contact, t_contact, f_fluid, t_fluid, v, w;
+        writes v, w, x, vp, wp. (The DEM's intruder_contacts takes the same steps in its own
+        launch when it runs fused: DEM.advance.)"""
+        self._kick_drift(dt)
 
     @ti.kernel
     def kick(self, dt: float):

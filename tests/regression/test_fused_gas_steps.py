@@ -1,15 +1,18 @@
-"""Model.advance with gas: the DEM steps between flow steps run fused (DEM.advance), the same bits
-as one Model.step() after another.
+"""Model.advance with gas, and with gas and the intruder: the DEM steps between flow steps run
+fused (DEM.advance), the same bits as one Model.step() after another.
 
 Reference: step() is the definition of a step (model.py's step order); advance(k) must give the
 same state bit for bit (DEM.advance takes each step's first half kick and drift in the previous
-step's force kernel with the same arithmetic; a flow step reads the beads only at a step
-boundary). On one thread, in a process of its own: with two threads the gas's float-atomic
+step's force kernel, and the intruder's in the previous step's contact sum, with the same
+arithmetic; a flow step reads the beads and the intruder only at a step boundary). On one thread, in a process of its own: with two threads the gas's float-atomic
 sums (voidage, drag spreading, the pressure solve's dot products) may add in another order
 from run to run.
 """
 import subprocess
 import sys
+
+import pytest
+
 from tests.support import child_env
 
 SCRIPT = r'''
@@ -22,7 +25,8 @@ from dpib_taichi.scene.load import load_scene
 
 scene = load_scene(sys.argv[1], [], place=True)
 m = build(scene)
-assert m.gas is not None and m.body is None and m.n_sub > 1, m.n_sub
+body = sys.argv[2] == "intruder"
+assert m.gas is not None and (m.body is not None) == body and m.n_sub > 1, m.n_sub
 m.reorder_steps = 7  # reorders inside and at the ends of the fused runs
 steps = 5 * m.n_sub + 3
 runs = []
@@ -37,12 +41,17 @@ for fused in (False, True):
             m.step()
     assert m.step_index == steps
     st = m.state()
-    runs.append((m.dem.builds - b0, {k: st[k] for k in ("x", "v", "w", "f", "t", "vp", "wp", "f_ext",
-                                                        "hist_dt_held", "gas_u", "gas_w", "gas_p", "gas_eps")}))
+    keys = ["x", "v", "w", "f", "t", "vp", "wp", "f_ext", "hist_dt_held", "gas_u", "gas_w", "gas_p", "gas_eps"]
+    if body:
+        keys += [k for k in st if k.startswith(("intruder_", "ib_"))] + ["int_dt_held"]
+    runs.append((m.dem.builds - b0, {k: st[k] for k in keys}))
 (b_step, a), (b_fused, b) = runs
 assert b_step == b_fused >= 2, (b_step, b_fused)
 for k in a:
     assert np.array_equal(a[k], b[k]), k
+if body:  # the intruder was in contact with the beads during the steps compared
+    assert np.abs(a["intruder_f_contact"]).max() > 0.0 and len(a["int_dt_held"]) > 0
+    print("intruder contacts", len(a["int_dt_held"]), "f_contact", a["intruder_f_contact"])
 print(f"ok {steps} steps, n_sub {m.n_sub}, {b_step} builds, max bead speed {np.abs(a['v']).max():.3g} m/s")
 '''
 
@@ -73,10 +82,24 @@ dem_steps_per_collision = 10
 """
 
 
-def test_advance_with_gas_gives_the_bits_of_single_steps(tmp_path):
-    scene = tmp_path / "fused_gas.toml"
-    scene.write_text(SCENE)
+# the intruder (with the gas: the immersed boundary) dropped into the falling beads at 1 m/s,
+# its bottom 0.2 mm above the top layer: in contact from the first steps
+INTRUDER_SCENE = SCENE.replace('name = "fused_gas"', 'name = "fused_intruder"').replace(
+    "size = [0.004, 0.004, 0.012]", "size = [0.009, 0.009, 0.012]").replace(
+    "count = 200", "count = 400").replace("cells = [2, 2, 6]", "cells = [6, 6, 8]") + """
+[intruder]
+diameter = 0.0045
+density = 2500.0
+above_bed = 2e-4
+velocity = 1.0
+"""
+
+
+@pytest.mark.parametrize("case", ["gas", "intruder"])
+def test_advance_gives_the_bits_of_single_steps(tmp_path, case):
+    scene = tmp_path / "fused.toml"
+    scene.write_text(SCENE if case == "gas" else INTRUDER_SCENE)
     env = child_env()
-    p = subprocess.run([sys.executable, "-c", SCRIPT, str(scene)], capture_output=True, text=True, env=env)
+    p = subprocess.run([sys.executable, "-c", SCRIPT, str(scene), case], capture_output=True, text=True, env=env)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "ok" in p.stdout

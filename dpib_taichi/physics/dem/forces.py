@@ -34,8 +34,8 @@ pair_sm, wall_dt, wall_mask, rev_start, rev_n, inbox, inbox_stamp (and f_ext, th
 state); writes stamp, pair_dt, inbox, inbox_stamp, f, t, wall_dt, wall_mask, max_overlap, flags
 (and int_dt, c_on, c_f, c_t; v, w with a kick, see forces()).
 intruder_contacts reads c_on, c_f, c_t, the intruder's x, v, w, vp, wp, int_wall_dt, box,
-wall_on; writes blk_f, blk_t, int_wall_dt, the intruder's f_contact, t_contact, int_overlap,
-flags.
+wall_on (and f_fluid, t_fluid with a kick); writes blk_f, blk_t, int_wall_dt, the intruder's
+f_contact, t_contact, int_overlap, flags (and its v, w, x, vp, wp with a kick).
 """
 
 import taichi as ti
@@ -278,12 +278,16 @@ class Forces:
         return f_b, t_b, worst
 
     @ti.kernel
-    def intruder_contacts(self, dt: float):
+    def intruder_contacts(self, dt: float, kick: ti.i32):
         """F_contact, T_contact on the intruder: the bead reactions summed level by level in
         blocks of reduce_blocks (consecutive memory indices, then consecutive blocks), the last
-        level's sums on one thread, plus the intruder-wall contacts.
-        Reads c_on, c_f, c_t, body x, v, w, vp, wp, int_wall_dt, box, walls;
-        writes blk_f, blk_t, int_wall_dt, body.f_contact, body.t_contact, int_overlap, flags."""
+        level's sums on one thread, plus the intruder-wall contacts. With kick >= 1 the
+        intruder's second half kick follows (Intruder.kick), with kick = 2 also the next step's
+        first half kick and drift (Intruder.kick_drift; DEM.advance), on the same thread.
+        Reads c_on, c_f, c_t, body x, v, w, vp, wp, int_wall_dt, box, walls (and with kick the
+        body's f_fluid, t_fluid); writes blk_f, blk_t, int_wall_dt, body.f_contact,
+        body.t_contact, int_overlap, flags (and with kick the body's v, w; x, vp, wp with
+        kick = 2)."""
         m = self.n[None]
         for lev in ti.static(range(len(self.reduce_blocks))):
             size = ti.static(self.reduce_blocks[lev])
@@ -344,3 +348,7 @@ class Forces:
             self.int_overlap[None] = ti.max(self.int_overlap[None], worst)
             if worst > self.overlap_limit[None]:
                 self.flags[F_INTRUDER] = I_OVERLAP
+            if kick >= 1:
+                B._kick(dt)
+            if kick == 2:
+                B._kick_drift(dt)

@@ -12,8 +12,8 @@ tests the lists' rebuild rule (lists.py) and, on a periodic axis, wraps x into [
 
 A step (step()): kick_drift, [the intruder's kick-drift], a list build if one was called for,
 forces with the second half kick, [the intruder's contacts and kick]. advance(k) runs k steps
-of a DEM without an intruder with the same arithmetic, the next step's first half kick and
-drift taken inside the force kernel. prime() evaluates the forces at the initial state with
+with the same arithmetic, the next step's first half kick and drift taken inside the force
+kernel (and the intruder's inside its contact sum). prime() evaluates the forces at the initial state with
 dt = 0 (no tangential displacement accrued).
 
 Fields: fixed (run-time: 1 for a fixed bed, whose beads never move).
@@ -42,24 +42,30 @@ class Integration:
         self._lists_for_step()
         self.forces(dt, 1)  # with the beads' second half kick
         if body is not None:
-            self.intruder_contacts(dt)
-            body.kick(dt)
+            self.intruder_contacts(dt, 1)  # with the intruder's second half kick
 
     def advance(self, dt: float, k: int):
         """k steps, the same arithmetic as k calls of step() (the same bits), fused: the first
         half kick and drift of each step after the first are taken by the previous step's
-        force kernel (forces(dt, 2)), so each step sweeps the beads once less and launches
-        one parallel loop less. Between the calls of a run nothing may read or change the
-        beads (the state is mid-step there); after it, the state is that of step(). For a
-        DEM without an intruder (whose kicks sit between the bead kicks)."""
-        if self.body is not None:
-            raise ValueError("advance() fuses the bead kicks: with an intruder, call step()")
+        force kernel (forces(dt, 2)), and the intruder's by the previous step's contact sum
+        (intruder_contacts(dt, 2)), so each step sweeps the beads once less and launches
+        fewer kernels. The reordering is exact: the beads' kick and drift read the beads'
+        forces only (the intruder's contacts are in them), the intruder's its own forces, and
+        both are done before the next step's lists and forces. Between the calls of a run
+        nothing may read or change the state (it is mid-step there); after it, the state is
+        that of step()."""
         if k <= 0:
             return
+        body = self.body
         self.kick_drift(dt)
+        if body is not None:
+            body.kick_drift(dt)
         for s in range(k):
+            kick = 2 if s < k - 1 else 1
             self._lists_for_step()
-            self.forces(dt, 2 if s < k - 1 else 1)
+            self.forces(dt, kick)
+            if body is not None:
+                self.intruder_contacts(dt, kick)
 
     @ti.kernel
     def predict_static(self):
@@ -79,7 +85,7 @@ class Integration:
         self.rebuild_lists()
         self.forces(0.0, 0)
         if self.body is not None:
-            self.intruder_contacts(0.0)
+            self.intruder_contacts(0.0, 0)
 
     @ti.kernel
     def kick_drift(self, dt: float):
