@@ -96,9 +96,15 @@ momentum drifting by ~3% of the gas's in 40 flow steps. With these weights and t
 equation in conservative form (physics/fluid/flow.py) gas and beads balance to round-off along a
 periodic axis (tests/validation/test_gas_momentum.py).
 
-Determinism: the scatters (voidage, spread) use float atomic adds, so the last bits of eps,
-beta and bv depend on the thread count and scheduling (README, Model and numerics,
-says so). A deterministic gather over a cell-sorted bead list is possible later.
+Scatters (voidage, spread). On the CPU (chunks > 0) the beads are cut into SCATTER_CHUNKS_CPU
+chunks of consecutive memory indices (coupling/layout.py); each chunk is one task that adds its
+beads, in memory order, into its own copy of the node set with plain adds, and the copies are then
+summed per node in chunk order (float atomics cost about eight times as much on a CPU: 56 atomic
+adds a bead in the voidage and the spreading). The sums are a fixed order of the same products,
+so eps, beta and bv do not depend on the thread count (they follow the memory order, as the
+intruder's contact sum does). On a GPU (chunks = 0) each bead adds with float atomics, whose last
+bits depend on the scheduling. Both forms add the same products, so they agree to round-off
+(tests/validation/test_exchange.py).
 Per-bead fields here are indexed by DEM memory index and are not permuted by DEM.reorder
 (f_ext is): reorder only outside the span couple ... drag_frozen, and recompute (couple)
 before reading u_p, beta_p, f_drag, f_press after a reorder.
@@ -107,9 +113,9 @@ import math
 
 import taichi as ti
 
-from ..physics.layout import allocate
+from ..physics.layout import allocate, on_cpu
 from .drag_laws import drag_coefficient
-from .layout import exchange_fields
+from .layout import SCATTER_CHUNKS_CPU, exchange_fields
 
 CELLS = -1  # node-set id of the cell centres; 0, 1, 2: the x-, y-, z-face grids
 
@@ -121,10 +127,12 @@ class Exchange:
     dem: a DEM built with ext_force=True (reads x, v, radius, n; writes f_ext).
     grid: the Grid (reads u, v, w, p, eps; writes eps, beta_x/y/z, bv_x/y/z).
     rho_g (kg/m^3), mu_g (Pa s): gas properties; eps_min: lower clamp of eps.
+    chunks: the scatters' bead chunks (module docstring, Scatters; None: SCATTER_CHUNKS_CPU on
+    the CPU, 0, float atomics, on a GPU).
     Every field is allocated here, once; the kernels compile once per instance.
     """
 
-    def __init__(self, dem, grid, rho_g: float, mu_g: float, eps_min: float = 0.3):
+    def __init__(self, dem, grid, rho_g: float, mu_g: float, eps_min: float = 0.3, chunks: int | None = None):
         if not getattr(dem, "has_ext", False):
             raise ValueError("Exchange needs a DEM built with ext_force=True (it writes f_ext)")
         if not 0.0 < eps_min < 1.0:
@@ -145,7 +153,11 @@ class Exchange:
             m[axis] += 1
             self._off.append(tuple(off))
             self._nodes.append(tuple(m))
-        allocate(self, exchange_fields(dem.capacity, self.shape))
+        if chunks is None:
+            chunks = SCATTER_CHUNKS_CPU if on_cpu() else 0
+        self.chunks = int(chunks)  # 0: float atomics (module docstring, Scatters)
+        allocate(self, exchange_fields(dem.capacity, self.shape, self.chunks))
+
         self.set_gas(rho_g, mu_g, eps_min)
 
     def set_gas(self, rho_g: float, mu_g: float, eps_min: float = None):
@@ -200,6 +212,33 @@ class Exchange:
             fld[idx[a][0], idx[b][1], idx[c][2]] += ti.cast(wt[a][0] * wt[b][1] * wt[c][2] * q, fld.dtype)
 
     @ti.func
+    def _scatter_part(self, part: ti.template(), k, x, nodes: ti.template(), q):
+        """part[k, f] += q W_f(x): chunk k's own copy of a node set (one thread per chunk, so
+        plain adds; the same products as _scatter)."""
+        i0, i1, t = self._stencil(x, nodes)
+        idx = [i0, i1]
+        wt = [1.0 - t, t]
+        for a, b, c in ti.static(ti.ndrange(2, 2, 2)):
+            i, j, m = idx[a][0], idx[b][1], idx[c][2]
+            part[k, i, j, m] = part[k, i, j, m] + ti.cast(wt[a][0] * wt[b][1] * wt[c][2] * q, part.dtype)
+
+    @ti.func
+    def _sum_parts(self, fld: ti.template(), part: ti.template()):
+        """fld_f = sum_k part[k, f], k = 0, 1, ... in order; the copies cleared for the next
+        scatter."""
+        for I in ti.grouped(fld):
+            acc = ti.cast(0.0, part.dtype)
+            for k in range(ti.static(self.chunks)):
+                acc += part[k, I[0], I[1], I[2]]
+                part[k, I[0], I[1], I[2]] = ti.cast(0.0, part.dtype)
+            fld[I] = ti.cast(acc, fld.dtype)
+
+    @ti.func
+    def _chunk(self, k, n):
+        """Chunk k's beads: the memory indices [a0, a1), consecutive (the DEM's cell order)."""
+        return (k * n) // ti.static(self.chunks), ((k + 1) * n) // ti.static(self.chunks)
+
+    @ti.func
     def _face_gradp(self, i, j, k, axis: ti.template()):
         """dp/dx_axis on face (i, j, k) of the faces normal to axis; boundary faces copy the
         first interior face; 0 when the grid has one cell along axis."""
@@ -218,34 +257,54 @@ class Exchange:
         return g
 
     @ti.func
-    def _gather_gradp(self, x, axis: ti.template()):
-        """(grad p)_a along axis = sum_c W_c(a) (G_lo(c) + G_hi(c))/2: the mean of each cell's two
-        face gradients along axis, weighted by the bead's cell weights (those of the voidage),
-        so that the beads' pressure forces are the complement of the gas's (module docstring)."""
+    def _gradp_cells(self):
+        """gradp_c = ((grad p)_lo(c) + (grad p)_hi(c))/2 per axis: each cell's mean of its two face
+        gradients (module docstring, Pressure), once per launch for every bead's gather."""
+        for I in ti.grouped(self.gradp_c):
+            g = ti.Vector([0.0, 0.0, 0.0])
+            for axis in ti.static(range(3)):
+                J = I  # the cell's upper face along axis (face i + 1 of the faces normal to axis)
+                J[axis] += 1
+                if ti.static(axis in self.periodic):
+                    J[axis] %= ti.static(self.shape[axis])  # face n is face 0
+                g[axis] = 0.5 * (self._face_gradp(I[0], I[1], I[2], axis) + self._face_gradp(J[0], J[1], J[2], axis))
+            self.gradp_c[I] = g
+
+    @ti.func
+    def _gather_gradp(self, x):
+        """(grad p)_a = sum_c W_c(a) gradp_c: the cells' mean face gradients weighted by the bead's
+        cell weights (those of the voidage), so that the beads' pressure forces are the
+        complement of the gas's (module docstring). _gradp_cells must have run in this launch."""
         i0, i1, t = self._stencil(x, CELLS)
         idx = [i0, i1]
         wt = [1.0 - t, t]
-        acc = 0.0
+        acc = ti.Vector([0.0, 0.0, 0.0])
         for a, b, c in ti.static(ti.ndrange(2, 2, 2)):
-            I = ti.Vector([idx[a][0], idx[b][1], idx[c][2]])
-            J = I  # the cell's upper face along axis (face i + 1 of the faces normal to axis)
-            J[axis] += 1
-            if ti.static(axis in self.periodic):
-                J[axis] %= ti.static(self.shape[axis])  # face n is face 0
-            g = 0.5 * (self._face_gradp(I[0], I[1], I[2], axis) + self._face_gradp(J[0], J[1], J[2], axis))
-            acc += wt[a][0] * wt[b][1] * wt[c][2] * g
+            acc += wt[a][0] * wt[b][1] * wt[c][2] * self.gradp_c[idx[a][0], idx[b][1], idx[c][2]]
         return acc
 
     # ------------------------------------------------------------ per-bead and per-grid pieces
     # (funcs, so that the fused kernels below run the same arithmetic as the single ones)
     @ti.func
+    def _solid_of_bead(self, a):
+        r = self.dem.radius[a]
+        return (4.0 / 3.0 * math.pi) * r * r * r / ti.static(self.cell_volume)
+
+    @ti.func
     def _voidage_body(self):
-        for I in ti.grouped(self.solid):
-            self.solid[I] = 0.0
-        for a in range(self.dem.n[None]):
-            r = self.dem.radius[a]
-            self._scatter(self.solid, self.dem.x[a], CELLS,
-                          (4.0 / 3.0 * math.pi) * r * r * r / ti.static(self.cell_volume))
+        n = self.dem.n[None]
+        if ti.static(self.chunks):
+            ti.loop_config(block_dim=1)  # a chunk a task
+            for k in range(ti.static(self.chunks)):
+                a0, a1 = self._chunk(k, n)
+                for a in range(a0, a1):
+                    self._scatter_part(self.part_solid, k, self.dem.x[a], CELLS, self._solid_of_bead(a))
+            self._sum_parts(self.solid, self.part_solid)
+        else:
+            for I in ti.grouped(self.solid):
+                self.solid[I] = 0.0
+            for a in range(n):
+                self._scatter(self.solid, self.dem.x[a], CELLS, self._solid_of_bead(a))
         self.n_clamped[None] = 0
         for I in ti.grouped(self.solid):
             e = 1.0 - self.solid[I]
@@ -261,9 +320,7 @@ class Exchange:
                                          self._gather(self.grid.v, x, 1),
                                          self._gather(self.grid.w, x, 2)]), self.u_p.dtype)
         self.eps_p[a] = ti.cast(self._gather(self.grid.eps, x, CELLS), self.eps_p.dtype)
-        self.gradp_p[a] = ti.cast(ti.Vector([self._gather_gradp(x, 0),
-                                             self._gather_gradp(x, 1),
-                                             self._gather_gradp(x, 2)]), self.gradp_p.dtype)
+        self.gradp_p[a] = ti.cast(self._gather_gradp(x), self.gradp_p.dtype)
 
     @ti.func
     def _set_forces(self, a, r, fd):
@@ -310,6 +367,28 @@ class Exchange:
         self._scatter(self.grid.bv_z, x, 2, b * v[2])
 
     @ti.func
+    def _spread_bead_part(self, k, a):
+        """_spread_bead into chunk k's copies."""
+        x = self.dem.x[a]
+        b = self.beta_p[a] * ti.static(1.0 / self.cell_volume)
+        v = self.dem.v[a]
+        self._scatter_part(self.part_beta_x, k, x, 0, b)
+        self._scatter_part(self.part_bv_x, k, x, 0, b * v[0])
+        self._scatter_part(self.part_beta_y, k, x, 1, b)
+        self._scatter_part(self.part_bv_y, k, x, 1, b * v[1])
+        self._scatter_part(self.part_beta_z, k, x, 2, b)
+        self._scatter_part(self.part_bv_z, k, x, 2, b * v[2])
+
+    @ti.func
+    def _sum_face_parts(self):
+        self._sum_parts(self.grid.beta_x, self.part_beta_x)
+        self._sum_parts(self.grid.bv_x, self.part_bv_x)
+        self._sum_parts(self.grid.beta_y, self.part_beta_y)
+        self._sum_parts(self.grid.bv_y, self.part_bv_y)
+        self._sum_parts(self.grid.beta_z, self.part_beta_z)
+        self._sum_parts(self.grid.bv_z, self.part_bv_z)
+
+    @ti.func
     def _periodic_faces(self):
         for a in ti.static(self.periodic):  # face n of a periodic axis is face 0
             be = ti.static((self.grid.beta_x, self.grid.beta_y)[a])
@@ -348,8 +427,10 @@ class Exchange:
         u_a = sum_f (u, v, w)_f W_f(a) on the x-, y-, z-face grids; eps_a = sum_c eps_c W_c(a);
         (grad p)_a = sum_c W_c(a) [(grad p)_lo(c) + (grad p)_hi(c)]/2 per component, the face
         gradients from cell pressures (module docstring, Pressure).
-        Reads dem.x, dem.n, grid.u, grid.v, grid.w, grid.eps, grid.p; writes u_p, eps_p, gradp_p.
+        Reads dem.x, dem.n, grid.u, grid.v, grid.w, grid.eps, grid.p; writes gradp_c, u_p, eps_p,
+        gradp_p.
         """
+        self._gradp_cells()
         for a in range(self.dem.n[None]):
             self._interpolate_bead(a)
 
@@ -380,11 +461,21 @@ class Exchange:
         """Drag coefficients back to the faces, same weights as :meth:`interpolate` (overwrites).
 
         beta_f = sum_a beta_a W_f(a) / V_c,  bv_f = sum_a beta_a v_a,c W_f(a) / V_c, per face grid
-        (float atomics). Reads beta_p, dem.x, dem.v, dem.n; writes grid.beta_x/y/z, grid.bv_x/y/z.
+        (module docstring, Scatters). Reads beta_p, dem.x, dem.v, dem.n; writes grid.beta_x/y/z,
+        grid.bv_x/y/z (and the chunks' copies).
         """
-        self._zero_faces()
-        for a in range(self.dem.n[None]):
-            self._spread_bead(a)
+        n = self.dem.n[None]
+        if ti.static(self.chunks):
+            ti.loop_config(block_dim=1)  # a chunk a task
+            for k in range(ti.static(self.chunks)):
+                a0, a1 = self._chunk(k, n)
+                for a in range(a0, a1):
+                    self._spread_bead_part(k, a)
+            self._sum_face_parts()
+        else:
+            self._zero_faces()
+            for a in range(n):
+                self._spread_bead(a)
         self._periodic_faces()
 
     @ti.kernel
@@ -392,18 +483,31 @@ class Exchange:
         """interpolate, drag and spread in one launch and one sweep of the beads: bead forces
         and the gas drag source from one state (the same arithmetic as the three kernels).
         Reads and writes what the three read and write."""
-        self._zero_faces()
+        self._gradp_cells()
         rho, mu = self.rho_g[None], self.mu_g[None]
-        for a in range(self.dem.n[None]):
-            self._interpolate_bead(a)
-            self._drag_bead(a, rho, mu)
-            self._spread_bead(a)
+        n = self.dem.n[None]
+        if ti.static(self.chunks):
+            ti.loop_config(block_dim=1)  # a chunk a task
+            for k in range(ti.static(self.chunks)):
+                a0, a1 = self._chunk(k, n)
+                for a in range(a0, a1):
+                    self._interpolate_bead(a)
+                    self._drag_bead(a, rho, mu)
+                    self._spread_bead_part(k, a)
+            self._sum_face_parts()
+        else:
+            self._zero_faces()
+            for a in range(n):
+                self._interpolate_bead(a)
+                self._drag_bead(a, rho, mu)
+                self._spread_bead(a)
         self._periodic_faces()
 
     @ti.kernel
     def gas_forces(self):
         """interpolate and drag_frozen in one launch (after the gas step: the beads' forces with
         the stored beta_a). Reads and writes what the two read and write."""
+        self._gradp_cells()
         for a in range(self.dem.n[None]):
             self._interpolate_bead(a)
             self._drag_frozen_bead(a)

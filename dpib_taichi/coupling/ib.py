@@ -159,8 +159,9 @@ r_d = 0.5 (RECOMMENDED): a fixed sphere's steady C_D is then within 6% of Schill
 Re = 1, 10, 50 in an 8 D box; r_d = 0.3 (Breugem's value for D/h = 12-16) gives +17% at Re = 10.
 The constructor defaults (n_md = 1, r_d = 0) are Uhlmann's original scheme.
 
-Determinism: the spreading uses float atomic adds (last bits depend on the thread order,
-as in the bead exchange); the force and torque sums are serial loops over the markers and the
+Determinism: the spreading runs over the markers in order on one thread on the CPU (plain adds;
+a few hundred markers) and with float atomic adds on a GPU (last bits depend on the thread
+order); the force and torque sums are serial loops over the markers and the
 internal integrals serial loops over the support box (deterministic). Nothing leaves the device
 in a step except what :meth:`step` returns (six numbers, only with ``sync=True``).
 """
@@ -328,6 +329,7 @@ class IBCoupler:
         cpu = on_cpu()
         self.integrate_by_column = not cpu if integrate_by_column is None else bool(integrate_by_column)
         columns = self._box[0] * self._box[1] if self.integrate_by_column else 0
+        self.serial_spread = cpu  # _spread: one thread with plain adds on the CPU, atomics on a GPU
         allocate(self, ib_fields(self.n_markers, columns))
         self.r_l.from_numpy(self.offsets)
         self._rigid_primed = False  # v_prev, w_prev hold the last step's body velocity
@@ -394,10 +396,15 @@ class IBCoupler:
 
     @ti.func
     def _scatter(self, fld: ti.template(), X, c: ti.template(), q):
-        """fld_f += q W_f(X) on the face grid normal to c (float atomics)."""
+        """fld_f += q W_f(X) on the face grid normal to c (float atomics; plain adds when the
+        spreading runs on one thread, serial_spread)."""
         idx, w = self._stencil(X, c)
         for a, b, e in ti.ndrange(3, 3, 3):
-            fld[idx[0, a], idx[1, b], idx[2, e]] += ti.cast(w[0, a] * w[1, b] * w[2, e] * q, fld.dtype)
+            i, j, k = idx[0, a], idx[1, b], idx[2, e]
+            if ti.static(self.serial_spread):
+                fld[i, j, k] = fld[i, j, k] + ti.cast(w[0, a] * w[1, b] * w[2, e] * q, fld.dtype)
+            else:
+                fld[i, j, k] += ti.cast(w[0, a] * w[1, b] * w[2, e] * q, fld.dtype)
 
     # ------------------------------------------------------------ kernels
     @ti.kernel
@@ -442,8 +449,8 @@ class IBCoupler:
 
     @ti.kernel
     def _spread(self):
-        """f_ib = sum_l F_l W_fl dV_l / V_c on each face grid (overwrites).
-        Reads body.x, r_l, F_l; writes grid.f_ib_x/y/z."""
+        """f_ib = sum_l F_l W_fl dV_l / V_c on each face grid (overwrites; the markers in order
+        on one thread on the CPU). Reads body.x, r_l, F_l; writes grid.f_ib_x/y/z."""
         g = self.grid
         for I in ti.grouped(g.f_ib_x):
             g.f_ib_x[I] = ti.cast(0.0, g.f_ib_x.dtype)
@@ -451,6 +458,7 @@ class IBCoupler:
             g.f_ib_y[I] = ti.cast(0.0, g.f_ib_y.dtype)
         for I in ti.grouped(g.f_ib_z):
             g.f_ib_z[I] = ti.cast(0.0, g.f_ib_z.dtype)
+        ti.loop_config(serialize=ti.static(self.serial_spread))  # the markers in order on the CPU
         for l in self.r_l:
             X = self.body.x[None] + self.r_l[l]
             q = self.F_l[l] * ti.static(self.dV / self.cell_volume)

@@ -4,13 +4,16 @@ fused (DEM.advance), the same bits as one Model.step() after another.
 Reference: step() is the definition of a step (model.py's step order); advance(k) must give the
 same state bit for bit (DEM.advance takes each step's first half kick and drift in the previous
 step's force kernel, and the intruder's in the previous step's contact sum, with the same
-arithmetic; a flow step reads the beads and the intruder only at a step boundary). On one thread, in a process of its own: with two threads the gas's float-atomic
-sums (voidage, drag spreading, the pressure solve's dot products) may add in another order
-from run to run.
+arithmetic; a flow step reads the beads and the intruder only at a step boundary). In a
+process of its own, on one thread; and the intruder case again on two threads, which must give
+the same bits: on the CPU the gas's scatters add in a fixed order
+(coupling/exchange.py, Scatters; coupling/ib.py's spreading on one thread) and a grid this
+small solves its pressure on one thread.
 """
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from tests.support import child_env
@@ -19,7 +22,8 @@ SCRIPT = r'''
 import sys
 import numpy as np
 from dpib_taichi import backend
-backend.init("cpu", "f64", 1)
+threads = int(sys.argv[3]) if len(sys.argv) > 3 else 1
+backend.init("cpu", "f64", threads)
 from dpib_taichi.model import build
 from dpib_taichi.scene.load import load_scene
 
@@ -52,6 +56,8 @@ for k in a:
 if body:  # the intruder was in contact with the beads during the steps compared
     assert np.abs(a["intruder_f_contact"]).max() > 0.0 and len(a["int_dt_held"]) > 0
     print("intruder contacts", len(a["int_dt_held"]), "f_contact", a["intruder_f_contact"])
+if len(sys.argv) > 4:
+    np.savez(sys.argv[4], **a)
 print(f"ok {steps} steps, n_sub {m.n_sub}, {b_step} builds, max bead speed {np.abs(a['v']).max():.3g} m/s")
 '''
 
@@ -103,3 +109,22 @@ def test_advance_gives_the_bits_of_single_steps(tmp_path, case):
     p = subprocess.run([sys.executable, "-c", SCRIPT, str(scene), case], capture_output=True, text=True, env=env)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "ok" in p.stdout
+
+
+def test_gas_and_intruder_repeat_their_bits_on_two_threads(tmp_path):
+    scene = tmp_path / "fused.toml"
+    # 4000 beads: enough work per loop for both threads to add into the same cells (with float
+    # atomics the bits then differ between the thread counts)
+    scene.write_text(INTRUDER_SCENE.replace("count = 400", "count = 4000").replace(
+        "size = [0.009, 0.009, 0.012]", "size = [0.009, 0.009, 0.024]").replace("cells = [6, 6, 8]", "cells = [6, 6, 16]"))
+    env = child_env()
+    got = []
+    for threads in (1, 2):
+        out = tmp_path / f"state_{threads}.npz"
+        p = subprocess.run([sys.executable, "-c", SCRIPT, str(scene), "intruder", str(threads), str(out)],
+                           capture_output=True, text=True, env=env)
+        assert p.returncode == 0, p.stdout + p.stderr
+        got.append(dict(np.load(out)))
+    assert got[0].keys() == got[1].keys()
+    for k in got[0]:
+        np.testing.assert_array_equal(got[0][k], got[1][k], err_msg=k)

@@ -307,3 +307,33 @@ def test_clamping_is_counted(ex):
         np.testing.assert_array_equal(ex.grid.eps.to_numpy(), 0.7)
     finally:
         ex.set_gas(RHO_G, MU_G, eps_min=0.3)
+
+
+@pytest.fixture(scope="module")
+def ex_atomic(ex):
+    """The GPU's form of the scatters (float atomics, chunks = 0) on the same beads and grid."""
+    return Exchange(ex.dem, ex.grid, RHO_G, MU_G, eps_min=0.3, chunks=0)
+
+
+@pytest.mark.parametrize("n", [5, 3000])
+def test_chunked_scatters_equal_the_atomic_ones(ex, ex_atomic, n):
+    """The CPU's scatters (beads in chunks of consecutive memory indices, each chunk into its own
+    copy of the grid, the copies summed in chunk order: the module docstring's Scatters)
+    against float atomics: the same products added in another order, so equal to round-off,
+    1e-13 of the field's largest value (n = 5 leaves most of the 16 chunks empty). Twice in a
+    row, so that a copy left unclean by the first sum would show."""
+    assert ex.chunks > 0 and ex_atomic.chunks == 0
+    rng = np.random.default_rng(17)
+    _random_state(ex, rng, n, spread_to_walls=n >= 8)
+    g = ex.grid
+    names = ("eps", "beta_x", "beta_y", "beta_z", "bv_x", "bv_y", "bv_z")
+    got = {}
+    for e in (ex, ex_atomic, ex):
+        e.voidage()
+        e.couple()
+        got.setdefault(id(e), []).append({k: getattr(g, k).to_numpy() for k in names}
+                                          | {"solid": e.solid.to_numpy(), "f_ext": ex.dem.f_ext.to_numpy()[:n]})
+    (a, a2), (b,) = got[id(ex)], got[id(ex_atomic)]
+    for k in a:
+        np.testing.assert_array_equal(a[k], a2[k], err_msg=k)  # the chunked form repeats its bits
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-13 * max(np.abs(b[k]).max(), 1e-300), err_msg=k)
