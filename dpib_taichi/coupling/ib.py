@@ -459,7 +459,7 @@ class IBCoupler:
         for I in ti.grouped(g.f_ib_z):
             g.f_ib_z[I] = ti.cast(0.0, g.f_ib_z.dtype)
         ti.loop_config(serialize=ti.static(self.serial_spread))  # the markers in order on the CPU
-        for l in self.r_l:
+        for l in range(ti.static(self.n_markers)):  # (a range loop: a struct loop ignores serialize)
             X = self.body.x[None] + self.r_l[l]
             q = self.F_l[l] * ti.static(self.dV / self.cell_volume)
             self._scatter(g.f_ib_x, X, 0, q[0])
