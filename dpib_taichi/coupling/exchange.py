@@ -97,8 +97,8 @@ equation in conservative form (physics/fluid/flow.py) gas and beads balance to r
 periodic axis (tests/validation/test_gas_momentum.py).
 
 Scatters (voidage, spread). On the CPU (chunks > 0) the beads are cut into SCATTER_CHUNKS_CPU
-chunks of consecutive memory indices (coupling/layout.py); each chunk is one task that adds its
-beads, in memory order, into its own copy of the node set with plain adds, and the copies are then
+chunks of consecutive memory indices (coupling/layout.py); each chunk is one iteration (padded:
+CHUNK_PAD) that adds its beads, in memory order, into its own copy of the node set with plain adds, and the copies are then
 summed per node in chunk order (float atomics cost about eight times as much on a CPU: 56 atomic
 adds a bead in the voidage and the spreading). The sums are a fixed order of the same products,
 so eps, beta and bv do not depend on the thread count (they follow the memory order, as the
@@ -118,6 +118,10 @@ from .drag_laws import drag_coefficient
 from .layout import SCATTER_CHUNKS_CPU, exchange_fields
 
 CELLS = -1  # node-set id of the cell centres; 0, 1, 2: the x-, y-, z-face grids
+# Taichi 1.7's CPU range loop gives each thread one contiguous block of at least 512 iterations
+# (its make_cpu_multithreaded_range_for pass), so a loop over 16 chunks would run on one thread:
+# the chunk loops run CHUNK_PAD iterations a chunk, one of which adds the chunk's beads
+CHUNK_PAD = 512
 
 
 @ti.data_oriented
@@ -294,9 +298,11 @@ class Exchange:
     def _voidage_body(self):
         n = self.dem.n[None]
         if ti.static(self.chunks):
-            ti.loop_config(block_dim=1)  # a chunk a task
-            for k in range(ti.static(self.chunks)):
+            for v in range(ti.static(self.chunks * CHUNK_PAD)):  # (CHUNK_PAD: see there)
+                k = v // ti.static(CHUNK_PAD)
                 a0, a1 = self._chunk(k, n)
+                if v % ti.static(CHUNK_PAD) != 0:
+                    a1 = a0  # one iteration of each chunk's CHUNK_PAD does its beads
                 for a in range(a0, a1):
                     self._scatter_part(self.part_solid, k, self.dem.x[a], CELLS, self._solid_of_bead(a))
             self._sum_parts(self.solid, self.part_solid)
@@ -466,9 +472,11 @@ class Exchange:
         """
         n = self.dem.n[None]
         if ti.static(self.chunks):
-            ti.loop_config(block_dim=1)  # a chunk a task
-            for k in range(ti.static(self.chunks)):
+            for v in range(ti.static(self.chunks * CHUNK_PAD)):  # (CHUNK_PAD: see there)
+                k = v // ti.static(CHUNK_PAD)
                 a0, a1 = self._chunk(k, n)
+                if v % ti.static(CHUNK_PAD) != 0:
+                    a1 = a0  # one iteration of each chunk's CHUNK_PAD does its beads
                 for a in range(a0, a1):
                     self._spread_bead_part(k, a)
             self._sum_face_parts()
@@ -487,9 +495,11 @@ class Exchange:
         rho, mu = self.rho_g[None], self.mu_g[None]
         n = self.dem.n[None]
         if ti.static(self.chunks):
-            ti.loop_config(block_dim=1)  # a chunk a task
-            for k in range(ti.static(self.chunks)):
+            for v in range(ti.static(self.chunks * CHUNK_PAD)):  # (CHUNK_PAD: see there)
+                k = v // ti.static(CHUNK_PAD)
                 a0, a1 = self._chunk(k, n)
+                if v % ti.static(CHUNK_PAD) != 0:
+                    a1 = a0  # one iteration of each chunk's CHUNK_PAD does its beads
                 for a in range(a0, a1):
                     self._interpolate_bead(a)
                     self._drag_bead(a, rho, mu)

@@ -79,7 +79,9 @@ passes of 2-3, each F_l += a_l (U_l - u_l^(s)) with u^(s) from the last re-predi
 (f_ib the spread of the accumulated F_l). Its fixed point u_l = U_l does not depend on the
 gain; the gain only sets the convergence rate, so including beta_f makes it converge as fast
 inside a bed as in free gas. The re-predict is exactly the predictor with f_ib (the flow solver
-owns the boundary faces); it costs one predictor pass per forcing pass.
+owns the boundary faces); it reuses the first pass's momentum fluxes (FlowSolver.predict_again:
+u^n, eps and eps_old do not change within the step), so each forcing pass costs the predictor's
+last kernel only.
 
 The projection then changes u* by -C_f G p', so the no-slip condition holds to O(dt) after the
 step (Uhlmann 2005), not exactly.
@@ -618,7 +620,7 @@ class IBCoupler:
         for _ in range(self.n_md):
             self._force(rho, dt)
             self._spread()
-            self.flow.predict(dt, t)
+            self.flow.predict_again(dt, t)  # (u^n's fluxes unchanged: only f_ib is new)
         self.last_solve = self.flow.project(dt, t)
         if grid_internal:
             self._integrate(g.u, g.v, g.w, False, self.u_int, self.l_int)

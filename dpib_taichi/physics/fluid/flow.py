@@ -968,6 +968,14 @@ class FlowSolver:
         bc = ti.Vector(self.bc_codes, ti.i32)
         _diffusivity(g.u, g.v, g.w, bc, *g.h, self.mu / self.rho, float(dt), *self._nu)
         _fluxes(g.u, g.v, g.w, *self._nu, g.eps, g.eps_old, bc, *g.h, self.rho, self.mu, *self._phi)
+        self.predict_again(dt, t)
+
+    def predict_again(self, dt: float, t: float = 0.0):
+        """Step 1 with the momentum fluxes of the last predict() (the immersed boundary's forcing
+        passes change only f_ib, not u^n, eps or eps_old that the fluxes are made of): the bits
+        of predict() at a third of its loops. Call it only after predict() with the same dt."""
+        g = self.grid
+        bc = ti.Vector(self.bc_codes, ti.i32)
         _predict(g.u, g.v, g.w, *self._phi, g.eps, g.eps_old, g.eps_u, g.p, g.beta_x, g.beta_y,
                  g.beta_z, g.bv_x, g.bv_y, g.bv_z, *self._ib_fields(), g.has_ib, bc, *g.h, self.rho,
                  *self.gravity, float(dt), inflow_velocity(self.inflow, t + dt), g.u_star, g.v_star,
