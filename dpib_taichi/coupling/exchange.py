@@ -238,9 +238,16 @@ class Exchange:
             fld[I] = ti.cast(acc, fld.dtype)
 
     @ti.func
-    def _chunk(self, k, n):
-        """Chunk k's beads: the memory indices [a0, a1), consecutive (the DEM's cell order)."""
-        return (k * n) // ti.static(self.chunks), ((k + 1) * n) // ti.static(self.chunks)
+    def _chunk(self, v, n):
+        """Iteration v of a chunk loop (chunks * CHUNK_PAD iterations): its chunk k and beads
+        [a0, a1), consecutive memory indices (the DEM's cell order); the chunk's beads for the
+        first of its CHUNK_PAD iterations, none for the others."""
+        k = v // ti.static(CHUNK_PAD)
+        a0 = (k * n) // ti.static(self.chunks)
+        a1 = ((k + 1) * n) // ti.static(self.chunks)
+        if v % ti.static(CHUNK_PAD) != 0:
+            a1 = a0
+        return k, a0, a1
 
     @ti.func
     def _face_gradp(self, i, j, k, axis: ti.template()):
@@ -298,11 +305,8 @@ class Exchange:
     def _voidage_body(self):
         n = self.dem.n[None]
         if ti.static(self.chunks):
-            for v in range(ti.static(self.chunks * CHUNK_PAD)):  # (CHUNK_PAD: see there)
-                k = v // ti.static(CHUNK_PAD)
-                a0, a1 = self._chunk(k, n)
-                if v % ti.static(CHUNK_PAD) != 0:
-                    a1 = a0  # one iteration of each chunk's CHUNK_PAD does its beads
+            for v in range(ti.static(self.chunks * CHUNK_PAD)):
+                k, a0, a1 = self._chunk(v, n)
                 for a in range(a0, a1):
                     self._scatter_part(self.part_solid, k, self.dem.x[a], CELLS, self._solid_of_bead(a))
             self._sum_parts(self.solid, self.part_solid)
@@ -472,11 +476,8 @@ class Exchange:
         """
         n = self.dem.n[None]
         if ti.static(self.chunks):
-            for v in range(ti.static(self.chunks * CHUNK_PAD)):  # (CHUNK_PAD: see there)
-                k = v // ti.static(CHUNK_PAD)
-                a0, a1 = self._chunk(k, n)
-                if v % ti.static(CHUNK_PAD) != 0:
-                    a1 = a0  # one iteration of each chunk's CHUNK_PAD does its beads
+            for v in range(ti.static(self.chunks * CHUNK_PAD)):
+                k, a0, a1 = self._chunk(v, n)
                 for a in range(a0, a1):
                     self._spread_bead_part(k, a)
             self._sum_face_parts()
@@ -495,11 +496,8 @@ class Exchange:
         rho, mu = self.rho_g[None], self.mu_g[None]
         n = self.dem.n[None]
         if ti.static(self.chunks):
-            for v in range(ti.static(self.chunks * CHUNK_PAD)):  # (CHUNK_PAD: see there)
-                k = v // ti.static(CHUNK_PAD)
-                a0, a1 = self._chunk(k, n)
-                if v % ti.static(CHUNK_PAD) != 0:
-                    a1 = a0  # one iteration of each chunk's CHUNK_PAD does its beads
+            for v in range(ti.static(self.chunks * CHUNK_PAD)):
+                k, a0, a1 = self._chunk(v, n)
                 for a in range(a0, a1):
                     self._interpolate_bead(a)
                     self._drag_bead(a, rho, mu)
