@@ -34,15 +34,10 @@ class Integration:
         allocate(self, layout.integration_fields())
 
     def step(self, dt: float):
-        """One DEM step (after the first force evaluation)."""
-        body = self.body
-        self.kick_drift(dt)
-        if body is not None:
-            body.kick_drift(dt)
-        self._lists_for_step()
-        self.forces(dt, 1)  # with the beads' second half kick
-        if body is not None:
-            self.intruder_contacts(dt, 1)  # with the intruder's second half kick
+        """One DEM step (after the first force evaluation): kick_drift, [the intruder's], the
+        lists, forces with the beads' second half kick, [the intruder's contact sum with its
+        second half kick]; advance(dt, 1)."""
+        self.advance(dt, 1)
 
     def advance(self, dt: float, k: int):
         """k steps, the same arithmetic as k calls of step() (the same bits), fused: the first
