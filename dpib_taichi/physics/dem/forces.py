@@ -12,10 +12,16 @@ within `skin` of contact are tested too.
 Fixed-order sum (forces(), two passes). Pass 1, each bead: gravity, its own pairs (the
 partners of higher pid, in pid order; the law evaluated once per pair), the walls, the
 intruder and f_ext; the partner's share of each own contact, (-F, (R_j n) x (-F_t)), goes to
-the partner's inbox. Pass 2, each bead adds its inbox in owner-pid order. So each bead's sum
-has a fixed order: the same bits for any thread count, memory order or list margin, without
-float atomics, and F_j = -F_i exactly. Float atomics are used only for diagnostics (the
-maximum overlap).
+the partner's inbox. Pass 2, each bead adds its inbox in owner-pid order and clears what it
+read. So each bead's sum has a fixed order: the same bits for any thread count, memory order
+or list margin, without float atomics, and F_j = -F_i exactly. Float atomics are used only for
+diagnostics (the maximum overlap).
+
+The inbox is zero outside forces() (list builds clear it, pass 2 clears each entry it adds),
+so pass 1 writes only the contacts' entries and pass 2 adds the nonzero ones: an entry of a
+pair that did not touch is exactly zero and skipped, which gives the bits of adding only the
+contacts. (A stamp per entry would do the same, at the price of a second scattered store per
+contact, about a quarter of pass 1's time on the crater bed.)
 
 Intruder (only when the DEM is built with one; nothing is allocated or compiled otherwise).
 Each bead tests its distance to the intruder's centre in pass 1 and, in contact, keeps its own
@@ -30,8 +36,8 @@ Fields: wall_dt, wall_mask (bead-wall history by memory index; bit wl of wall_ma
 wl] may be nonzero), gravity, wall_on, law, skin (run-time values); int_dt, c_on, c_f, c_t,
 blk_f, blk_t, int_wall_dt, int_overlap (with an intruder).
 forces reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt,
-pair_sm, wall_dt, wall_mask, rev_start, rev_n, inbox, inbox_stamp (and f_ext, the intruder's
-state); writes stamp, pair_dt, inbox, inbox_stamp, f, t, wall_dt, wall_mask, max_overlap, flags
+pair_sm, wall_dt, wall_mask, rev_start, rev_n, inbox (and f_ext, the intruder's
+state); writes pair_dt, inbox, f, t, wall_dt, wall_mask, max_overlap, flags
 (and int_dt, c_on, c_f, c_t; v, w with a kick, see forces()).
 intruder_contacts reads c_on, c_f, c_t, the intruder's x, v, w, vp, wp, int_wall_dt, box,
 wall_on (and f_fluid, t_fluid with a kick); writes blk_f, blk_t, int_wall_dt, the intruder's
@@ -40,7 +46,7 @@ f_contact, t_contact, int_overlap, flags (and its v, w, x, vp, wp with a kick).
 
 import taichi as ti
 
-from .guards import BIG, F_INTRUDER, F_OVERFLOW, F_OVERLAP, I_OVERLAP
+from .guards import F_INTRUDER, F_OVERFLOW, F_OVERLAP, I_OVERLAP
 from .laws import damping_coefficients, spring_dashpot
 
 from ..layout import allocate, on_cpu
@@ -74,8 +80,8 @@ class Forces:
         Pass 1, over all beads: F_i = m_i g + own pairs (partners of higher pid, in pid
         order; the law evaluated once per pair) + walls (+ intruder, + external); the
         partner's share of each own pair in contact, (-F, (R_j n) x (-F_t)), goes to the
-        partner's inbox with this call's stamp. Pass 2: each bead adds the inbox entries
-        that carry the stamp, in owner-pid order, and with kick >= 1 takes the second
+        partner's inbox. Pass 2: each bead adds its nonzero inbox entries in owner-pid order
+        and clears them (the inbox is zero between calls), and with kick >= 1 takes the second
         half kick, v += (dt/2) F/m, w += (dt/2) T/I (fixed beds excepted); with kick = 2
         also the next step's first half kick and drift (_kick_drift_bead: see advance()).
         Each bead's sum has a fixed order, so the bits do not depend on the thread count
@@ -85,12 +91,10 @@ class Forces:
         the pair does not touch); more own contacts than history slots set the overflow flag.
 
         Reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt, pair_sm,
-        wall_dt, wall_mask, rev_start, rev_n, inbox, inbox_stamp (and x_ref, margin with kick = 2);
-        writes stamp, pair_dt, inbox, inbox_stamp, f, t (and v, w with kick; x, vp, wp, rebuild
+        wall_dt, wall_mask, rev_start, rev_n, inbox (and x_ref, margin with kick = 2);
+        writes pair_dt, inbox, f, t (and v, w with kick; x, vp, wp, rebuild
         with kick = 2), wall_dt, wall_mask, max_overlap, flags.
         """
-        self.stamp[None] = (self.stamp[None] + 1) % BIG
-        stamp = self.stamp[None]
         grav = self.gravity[None]
         box = self.box[None]
         S = ti.static(self.slots)
@@ -157,7 +161,6 @@ class Forces:
                         r = self.rpos[e]  # (every packed entry has its place: rev holds them all)
                         self.inbox[r] = ti.cast(ti.Vector([-F[0], -F[1], -F[2], t_j[0], t_j[1], t_j[2]]),
                                                 self.inbox.dtype)
-                        self.inbox_stamp[r] = stamp
                         # a pair's overlap counts for both beads; the owner's pid is the smaller
                         worst = ti.max(worst, delta / (2.0 * ti.min(ri, rj)))
                 if held:  # the contact ended
@@ -221,10 +224,12 @@ class Forces:
             ti_ = ti.cast(self.t[i], float)
             a0 = self.rev_start[i]
             for a in range(a0, ti.min(a0 + self.rev_n[i], P)):
-                if self.inbox_stamp[a] == stamp:
-                    c = self.inbox[a]
+                c = self.inbox[a]
+                if (c[0] != 0.0 or c[1] != 0.0 or c[2] != 0.0 or c[3] != 0.0 or c[4] != 0.0
+                        or c[5] != 0.0):  # a contact of this call (the rest is exactly zero)
                     fi += ti.Vector([c[0], c[1], c[2]])
                     ti_ += ti.Vector([c[3], c[4], c[5]])
+                    self.inbox[a] = ti.Vector.zero(self.inbox.dtype, 6)
             self.f[i] = ti.cast(fi, self.f.dtype)
             self.t[i] = ti.cast(ti_, self.t.dtype)
             if moving:

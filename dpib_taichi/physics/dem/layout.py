@@ -46,7 +46,7 @@ def list_fields(N: int, S: int, NB: int, scan=SCAN_BLOCKS_CPU) -> list:
     builds and in checkpoints), the row lists nbr_n, nbr (the build's scratch), the packed half
     lists own_start, pair_j, pair_owner, rpos, pair_dt, pair_sm (sqrt(m_eff)), the reverse
     index rev_n, rev_fill, rev_start, rev and the scan scratch bead_block, the inbox of forces
-    and torques on partners (inbox, inbox_stamp, stamp), x_ref (positions at the last build),
+    and torques on partners, x_ref (positions at the last build),
     rebuild and margin."""
     P = N * PAIRS_PER_BEAD
     return [Field("hist_n", "i32", (N,)), Field("hist_pid", "i32", (N, S)), Field("hist_dt", "low", (N, S), 3),
@@ -54,8 +54,8 @@ def list_fields(N: int, S: int, NB: int, scan=SCAN_BLOCKS_CPU) -> list:
             Field("pair_j", "i32", (P,)), Field("pair_owner", "i32", (P,)), Field("rpos", "i32", (P,)),
             Field("pair_dt", "low", (P,), 3), Field("pair_sm", "low", (P,)), Field("rev_n", "i32", (N,)),
             Field("rev_fill", "i32", (N,)), Field("rev_start", "i32", (N + 1,)),
-            Field("rev", "i32", (P,)), Field("inbox", "low", (P,), 6), Field("inbox_stamp", "i32", (P,)),
-            Field("stamp", "i32", ()), Field("x_ref", "real", (N,), 3), Field("rebuild", "i32", ()),
+            Field("rev", "i32", (P,)), Field("inbox", "low", (P,), 6),
+            Field("x_ref", "real", (N,), 3), Field("rebuild", "i32", ()),
             Field("margin", "real", ())] + scan_fields("bead_block", N, scan)
 
 

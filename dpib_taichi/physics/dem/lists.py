@@ -8,8 +8,9 @@ of bin()). The rows are packed (CSR): i's pairs are the entries e in [own_start[
 own_start[i + 1]), each with its partner pair_j[e], its inbox position rpos[e], the pair's
 tangential displacement pair_dt[e] (zero: no history) and sqrt(m_eff) pair_sm[e]. The reverse
 lists tell each bead j which owners list it: rev[rev_start[j] : + rev_n[j]], in owner-pid
-order; forces() leaves the partner's share of a pair in inbox[rpos[e]], stamped with the
-call's stamp, and the partner adds its inbox in that order. The order by pid makes each bead's
+order; forces() leaves the partner's share of a pair in contact in inbox[rpos[e]], and the
+partner adds its inbox in that order and clears it (the inbox is zero between calls; a build
+clears it too). The order by pid makes each bead's
 force sum independent of when the lists were built and of the memory order.
 
 Rebuild rule. Each build records x_ref; kick_drift sets `rebuild` when a bead has moved so far
@@ -29,7 +30,7 @@ than slots sets F_OVERFLOW and stops the run. hist_in_lists (host) says whether 
 entries hold the history (then the slots are stale).
 
 Fields: nbr_n, nbr (the build's unpacked rows), own_start, pair_j, pair_owner, rpos, pair_dt,
-pair_sm, rev_n, rev_fill, rev_start, bead_block, rev, inbox, inbox_stamp, stamp, x_ref,
+pair_sm, rev_n, rev_fill, rev_start, bead_block, rev, inbox, x_ref,
 rebuild, margin; hist_n, hist_pid, hist_dt.
 build_neighbours reads x, radius, inv_mass, pid, the cells, hist_n, hist_pid, hist_dt; writes
 the list fields, x_ref, rebuild, flags. history_to_slots reads own_start, pair_j, pair_dt, pid;
@@ -81,12 +82,12 @@ class NeighbourLists:
 
         The order by partner pid makes each bead's force sum independent of
         when the lists were built and of the memory order. Beads taken out of the run
-        (radius 0, park_escaped) are listed with nobody. The stamps restart at each build.
+        (radius 0, park_escaped) are listed with nobody. The inbox is cleared.
         Each new entry takes its pair's tangential displacement from the owner's slots
         (history_to_slots() must have run since the last force evaluation; zero when none).
         Reads x, radius, inv_mass, pid, cells, hist_n, hist_pid, hist_dt; writes nbr_n, nbr, own_start,
         pair_j, pair_owner, pair_dt, pair_sm, rpos, rev_n, rev_fill, rev_start, bead_block, rev,
-        inbox_stamp, stamp, x_ref, rebuild, flags.
+        inbox, x_ref, rebuild, flags.
         """
         g = self.grid[None]
         extra = self.margin[None]
@@ -180,8 +181,7 @@ class NeighbourLists:
                 self.rev[m + 1] = item
             for a in range(a0, a1):
                 self.rpos[self.rev[a]] = a
-                self.inbox_stamp[a] = 0
-        self.stamp[None] = 0  # forces() stamps from 1: no entry of an older list can match
+                self.inbox[a] = ti.Vector.zero(self.inbox.dtype, 6)  # (forces() keeps it zero)
         self.rebuild[None] = 0
 
     def rebuild_lists(self):
