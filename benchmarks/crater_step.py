@@ -15,7 +15,9 @@ loading and the frames excluded) per bead-step. Three runs per round, in this or
     this mixed        this checkout with time.precision = "mixed"
 
 Rounds alternate so that a change of the machine's load hits all three; each figure is the
-median over the rounds. Ratios: the baseline's time over each run's (a speed-up above 1).
+median over the rounds. Ratios: the baseline's time over each run's (a speed-up above 1), as the
+ratio of the medians and, paired within each round (a slow drift of the machine cancels in a
+pair), the median and the range of the per-round ratios.
 The CPU target: the coupled crater step in mixed precision at least 1.3x faster than in f64 at
 40a4d3f, before the work on production scale began.
 
@@ -81,14 +83,19 @@ def main(argv=None) -> int:
                       flush=True)
     med = {label: statistics.median(x["ns"] for x in got[label]) for label in got}
     b = med["baseline f64"]
-    rows = [[label, f"{min(x['ns'] for x in got[label]):.1f}", f"{med[label]:.1f}",
-             f"{max(x['ns'] for x in got[label]):.1f}", f"{b / med[label]:.3f}"] for label in got]
+    rows = []
+    for label in got:
+        paired = [xb["ns"] / x["ns"] for xb, x in zip(got["baseline f64"], got[label])]
+        rows.append([label, f"{min(x['ns'] for x in got[label]):.1f}", f"{med[label]:.1f}",
+                     f"{max(x['ns'] for x in got[label]):.1f}", f"{b / med[label]:.3f}",
+                     f"{statistics.median(paired):.3f}", f"{min(paired):.3f} - {max(paired):.3f}"])
     steps = got["baseline f64"][0]["steps"]
     body = (f"Baseline {base_rev}, this checkout {this_rev}. scenes/crater.toml from t = 0 to {a.end:g} s "
             f"({steps} DEM steps, the impact's first {a.end - 5e-4:.3g} s), the run file's stepping seconds per "
             f"bead-step; {a.rounds} alternating rounds (benchmarks/crater_step.py).\n\n"
-            + harness.markdown_table(["run", "ns / bead-step, min", "median", "max", "speed-up (baseline / run)"],
-                                     rows))
+            + harness.markdown_table(["run", "ns / bead-step, min", "median", "max",
+                                      "speed-up (baseline / run, medians)", "paired speed-up, median",
+                                      "paired, range"], rows))
     path = harness.write_section("coupled_step", "Crater step against a baseline", body,
                                  harness.command("crater_step", argv), machine, out=a.out)
     print(body)

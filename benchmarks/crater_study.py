@@ -16,6 +16,11 @@ Sweeps (each a `dpib sweep`, so finished points are skipped when run again):
 k_n = 400 N/m (with 1 mm beads twice the paper's dimensionless stiffness k_n / (rho_p d v0^2);
 scenes/study/gas_size has the paper's), about 4x the README scene's
 time per point.
+--precision runs the README scene in f64 and in mixed precision (time.precision), each from three
+starts 1e-7 apart in the impact speed (0.9999999, 1, 1.0000001 m/s: a round-off-sized change that
+the bed's contacts amplify into an independent run), and compares the two precisions' final depth
+and stopping time against the run-to-run scatter those starts show (the mixed-precision check of
+the accuracy report's crater case).
 --report SWEEP_DIR ... checks the trends on the finished points of speed sweeps already run.
 --table RUN_DIR ... tabulates single runs (each RUN_DIR holds a run.h5 of scenes/crater.toml or
 a --set variant; the row label is the folder name).
@@ -184,6 +189,45 @@ def sweep_tables(rows, nog, stf, stiff) -> str:
                                              "max overlap (d)", "wall s"], ks))
 
 
+SCATTER_V0 = (0.9999999, 1.0, 1.0000001)  # m/s: the scene's 1 m/s, perturbed by 1e-7 relative
+PRECISION_KEYS = (("final_depth", "final depth", "mm", 1e3), ("t_stop", "t_stop", "ms", 1e3),
+                  ("impulse_ratio", "gas/contact impulse", "-", 1.0))
+
+
+def precision_report(rows) -> str:
+    """f64 against mixed over perturbed starts (--precision): each run, then per quantity the mean
+    and sample standard deviation of each precision, their difference and twice its standard
+    error sqrt(s64^2/n64 + smx^2/nmx). Mixed is within the run-to-run scatter where the
+    difference is at most twice its standard error (about a 95% two-sample test; with three
+    runs a side it resolves differences of about the scatter itself). Returns markdown."""
+    import statistics as st
+    runs, by = [], {}
+    for r in sorted(rows, key=lambda r: (r.get("time.precision", ""), num(r, "intruder.velocity"))):
+        prec = str(r.get("time.precision", "")).strip('"')
+        runs.append([prec, r.get("intruder.velocity", ""), r.get("status", ""),
+                     *[f"{scale * num(r, k):.4g}" for k, _, _, scale in PRECISION_KEYS],
+                     f"{num(r, 'wall_seconds'):.0f}"])
+        if r.get("status") == "finished":
+            by.setdefault(prec, []).append(r)
+    summary = []
+    for k, what, unit, scale in PRECISION_KEYS:
+        vals = {p: [scale * num(r, k) for r in by.get(p, [])] for p in ("f64", "mixed")}
+        if min(len(v) for v in vals.values()) < 2:
+            summary.append([f"{what} ({unit})", "-", "-", "-", "-", "fewer than 2 finished runs a side"])
+            continue
+        m = {p: st.mean(v) for p, v in vals.items()}
+        sd = {p: st.stdev(v) for p, v in vals.items()}
+        diff = m["mixed"] - m["f64"]
+        bound = 2.0 * math.sqrt(sum(sd[p] ** 2 / len(vals[p]) for p in vals))
+        summary.append([f"{what} ({unit})", f"{m['f64']:.4g} +- {sd['f64']:.2g}", f"{m['mixed']:.4g} +- {sd['mixed']:.2g}",
+                        f"{diff:+.3g}", f"{bound:.3g}", "yes" if abs(diff) <= bound else "NO"])
+    return (harness.markdown_table(["precision", "intruder.velocity (m/s)", "status", "final depth (mm)",
+                                    "t_stop (ms)", "gas/contact impulse", "wall s"], runs)
+            + "\n" + harness.markdown_table(["quantity", "f64: mean +- std", "mixed: mean +- std",
+                                             "mixed - f64", "2 x standard error", "within the scatter"],
+                                            summary))
+
+
 def main(argv=None) -> int:
     argv = harness.argv_of(argv)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -191,6 +235,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--deep", action="store_true")
+    ap.add_argument("--precision", action="store_true", help="f64 against mixed over perturbed starts")
     ap.add_argument("--report", nargs="+", metavar="SWEEP_DIR",
                     help="only the trend report, from the summary.csv of these sweep folders (finished points)")
     ap.add_argument("--table", nargs="+", metavar="RUN_DIR", help="only the table of these run folders")
@@ -231,6 +276,17 @@ def main(argv=None) -> int:
     if args.deep:
         rows = sweep(DEEP, out / "deep", [f"intruder.velocity={vlist}"], [], args.jobs)
         section("Four impact speeds on a 3 D bed (scenes/study/crater_deep.toml)", trend_report(rows))
+        return 0
+    if args.precision:
+        vl = "[" + ",".join(f"{v!r}" for v in SCATTER_V0) + "]"
+        rows = sweep(SCENE, out / "precision", ['time.precision=["f64","mixed"]', f"intruder.velocity={vl}"],
+                     ["time.end=0.06", "render.interval=0.01", "output.plots=false"], args.jobs)
+        section("f64 against mixed over perturbed starts", (
+            "scenes/crater.toml in f64 and in mixed precision, each from the impact speeds "
+            + ", ".join(f"{v!r}" for v in SCATTER_V0) + " m/s (a change of 1e-7, which the contacts amplify "
+            "into independent runs), to t = 0.06 s (the sphere stops at about 44 ms). Within the scatter: the "
+            "difference of the means at most twice its standard error. For scale, the Runs section has "
+            "the scatter over three beds.\n\n" + precision_report(rows)))
         return 0
     stiff = [100.0, 400.0] if args.quick else [100.0, 200.0, 400.0, 800.0]
     rows = sweep(SCENE, out / "speeds", [f"intruder.velocity={vlist}"], ["render.interval=0.01"], args.jobs)
