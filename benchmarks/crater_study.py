@@ -16,9 +16,9 @@ Sweeps (each a `dpib sweep`, so finished points are skipped when run again):
 k_n = 400 N/m (with 1 mm beads twice the paper's dimensionless stiffness k_n / (rho_p d v0^2);
 scenes/study/gas_size has the paper's), about 4x the README scene's
 time per point.
---precision runs the README scene in f64 and in mixed precision (time.precision), each from three
-starts 1e-7 apart in the impact speed (0.9999999, 1, 1.0000001 m/s: a round-off-sized change that
-the bed's contacts amplify into an independent run), and compares the two precisions' final depth
+--precision runs the README scene in f64 and in mixed precision (time.precision), each from five
+starts 1e-7 m/s apart in the impact speed (0.9999998 to 1.0000002 m/s: a round-off-sized change
+that the bed's contacts amplify into a different run on the same bed), and compares the two precisions' final depth
 and stopping time against the run-to-run scatter those starts show (the mixed-precision check of
 the accuracy report's crater case).
 --report SWEEP_DIR ... checks the trends on the finished points of speed sweeps already run.
@@ -189,7 +189,7 @@ def sweep_tables(rows, nog, stf, stiff) -> str:
                                              "max overlap (d)", "wall s"], ks))
 
 
-SCATTER_V0 = (0.9999999, 1.0, 1.0000001)  # m/s: the scene's 1 m/s, perturbed by 1e-7 relative
+SCATTER_V0 = (0.9999998, 0.9999999, 1.0, 1.0000001, 1.0000002)  # m/s: the scene's 1 m/s, steps of 1e-7
 PRECISION_KEYS = (("final_depth", "final depth", "mm", 1e3), ("t_stop", "t_stop", "ms", 1e3),
                   ("impulse_ratio", "gas/contact impulse", "-", 1.0))
 
@@ -198,7 +198,7 @@ def precision_report(rows) -> str:
     """f64 against mixed over perturbed starts (--precision): each run, then per quantity the mean
     and sample standard deviation of each precision, their difference and twice its standard
     error sqrt(s64^2/n64 + smx^2/nmx). Mixed is within the run-to-run scatter where the
-    difference is at most twice its standard error (about a 95% two-sample test; with three
+    difference is at most twice its standard error (about a 95% two-sample test; with five
     runs a side it resolves differences of about the scatter itself). Returns markdown."""
     import statistics as st
     runs, by = [], {}

@@ -1,7 +1,7 @@
 """Half neighbour lists and the two-pass force gather of the DEM (physics/dem/lists.py and forces.py).
 
 Each pair is listed once, by the bead of lower pid; the partner's share reaches it through the
-reverse lists and the stamped pair store. References:
+reverse lists and the partners' inbox. References:
 - the lists: brute force over all pairs, |x_i - x_j| < R_i + R_j + margin, owner = lower pid;
 - the forces at t = 0 (no tangential history, dt = 0): the spring-dashpot law written out in numpy
   from laws.py's docstring, summed over all overlapping pairs, for a dense polydisperse cluster

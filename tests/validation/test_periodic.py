@@ -5,6 +5,9 @@ References:
   of x = 0) while both beads also cross the y seam gives the same velocities, to round-off
   (1e-9 relative), as the same collision shifted by half a box into the interior; positions
   stay in [0, L) and total momentum is kept to round-off.
+- DEM lists: on a box whose periodic x has the fewest binning cells (so the cells' columns run
+  along the wrapped axis), the half lists are the brute-force ones over all pairs with the
+  nearest-image distance, |d| < R_i + R_j + margin, owner = lower pid, in partner-pid order.
 - Gas: gravity-driven flow along a periodic x between two no-slip walls (y = 0, H), free-slip
   in z, a closed box: the steady profile is the plane Poiseuille parabola
   u(y) = g y (H - y) / (2 nu), within 1% of its peak at 16 cells across (second-order scheme,
@@ -66,6 +69,32 @@ def test_collision_across_the_seams_equals_one_inside():
     assert abs((v[0, 0] - v[1, 0]) / 0.2 - CONTACT["e_n"]) < 0.01
     p1 = m.dem.read_sums()["momentum"]
     assert np.all(np.abs(p1 - p0) < 1e-15)
+
+
+def test_lists_wrap_along_the_cells_columns():
+    box = np.array([0.0024, 0.004, 0.004])  # 3 x 6 x 6 binning cells: the columns run along x
+    g = np.stack(np.meshgrid(np.arange(4), np.arange(6), np.arange(6), indexing="ij"), -1).reshape(-1, 3)
+    rng = np.random.default_rng(5)
+    pos = (g + 0.5) * 6e-4 + rng.uniform(-4e-5, 4e-5, g.shape)  # pitch 0.6 mm, within reach across seams
+    pos[:, 2] += 1e-4  # clear of the floor
+    sc = scene_from(dict(size=box.tolist(), periodic=["x", "y"], gravity=[0.0, 0.0, 0.0]),
+                    dict(diameter=5e-4, density=2500.0, positions=pos.tolist()), CONTACT, dict(end=1e-4))
+    m = started_model(sc)
+    d = m.dem
+    assert d.fast_axis.to_numpy().tolist() == [1, 0, 0] and d.grid_shape[0] == 3
+    n = d.n[None]
+    x, r, pid = d.x.to_numpy()[:n], d.radius.to_numpy()[:n], d.pid.to_numpy()[:n]
+    dv = x[:, None] - x[None, :]
+    dv[..., :2] -= box[:2] * np.round(dv[..., :2] / box[:2])  # nearest image along x and y
+    dist = np.linalg.norm(dv, axis=2)
+    reach = r[:, None] + r[None, :] + d.margin[None]
+    own, pair_j = d.own_start.to_numpy(), d.pair_j.to_numpy()
+    seams = 0
+    for i in range(n):
+        want = sorted((j for j in range(n) if pid[j] > pid[i] and dist[i, j] < reach[i, j]), key=lambda j: pid[j])
+        assert list(pair_j[own[i]:own[i + 1]]) == want
+        seams += sum(abs(x[i, 0] - x[j, 0]) > box[0] / 2 for j in want)
+    assert seams > 20  # pairs across the x seam are listed
 
 
 def test_periodic_poiseuille():

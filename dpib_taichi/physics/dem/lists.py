@@ -97,38 +97,52 @@ class NeighbourLists:
         for i in range(n):
             self.rev_n[i] = 0
             self.rev_fill[i] = 0
+        f = self.fast_axis[None]  # one-hot: the axis along which cells are consecutive
+        gf = g.dot(f)
+        fa = 0 * f[0] + 1 * f[1] + 2 * f[2]
+        s1 = 1 if fa == 0 else 0  # the two other axes, s1 < s2
+        s2 = 1 if fa == 2 else 2
+        wrap_f = 0
+        if ti.static(self.has_periodic):
+            wrap_f = self.per_on[0] * f[0] + self.per_on[1] * f[1]
         for i in range(n):
             xi, ri, pi = self.x[i], self.radius[i], self.pid[i]
             cc = self.cell_coords(xi)
             cnt = 0
-            for dz in range(-1, 2):
-                for dy in range(-1, 2):
-                    for dx in range(-1, 2):
-                        nx_, ny_, nz_ = cc[0] + dx, cc[1] + dy, cc[2] + dz
-                        if ti.static(self.has_periodic):
-                            if self.per_on[0]:
-                                nx_ = (nx_ + g[0]) % g[0]
-                            if self.per_on[1]:
-                                ny_ = (ny_ + g[1]) % g[1]
-                        if 0 <= nx_ < g[0] and 0 <= ny_ < g[1] and 0 <= nz_ < g[2] and ri > 0.0:
-                            c = self.cell_index(ti.Vector([nx_, ny_, nz_]))
-                            # each cell's beads are in pid order (bin()): walk down from the
-                            # highest and stop at the first pid not above i's
-                            k = self.cell_start[c + 1] - 1
-                            while k >= self.cell_start[c]:
-                                j = self.cell_list[k]
-                                if self.pid[j] <= pi:
-                                    break
-                                if self.radius[j] > 0.0:
-                                    d = self.nearest_image(xi - self.x[j])
-                                    reach = ri + self.radius[j] + extra
-                                    if d.dot(d) < reach * reach:
-                                        if cnt < NB:
-                                            self.nbr[i, cnt] = j
-                                            cnt += 1
-                                        else:
-                                            ti.atomic_min(self.flags[F_NEIGHBOURS], self.pid[i])
-                                k -= 1
+            # the 27 cells around i's as 9 columns of 3 cells along the fast axis: a column's
+            # cells are consecutive in the cell order, so (without a wrap along the fast axis)
+            # their beads are one range of cell_list; the row is sorted by pid below, so the
+            # order of the search does not matter
+            for t in range(9 if ri > 0.0 else 0):
+                u = cc[s1] + t % 3 - 1
+                v = cc[s2] + t // 3 - 1
+                if ti.static(self.has_periodic):
+                    if (s1 == 0 and self.per_on[0]) or (s1 == 1 and self.per_on[1]):
+                        u = (u + g[s1]) % g[s1]
+                    if s2 == 1 and self.per_on[1]:
+                        v = (v + g[s2]) % g[s2]
+                if 0 <= u < g[s1] and 0 <= v < g[s2]:
+                    q = ti.Vector([0, 0, 0])
+                    q[s1] = u
+                    q[s2] = v
+                    col = self.cell_index(q)  # the column's first cell (fast coordinate 0)
+                    cf = cc.dot(f)
+                    for piece in range(3 if wrap_f else 1):
+                        lo, hi = ti.max(cf - 1, 0), ti.min(cf + 1, gf - 1)
+                        if wrap_f:  # one cell per piece, wrapped (gf >= 3: three distinct cells)
+                            lo = (cf - 1 + piece + gf) % gf
+                            hi = lo
+                        for k in range(self.cell_start[col + lo], self.cell_start[col + hi + 1]):
+                            j = self.cell_list[k]
+                            if self.pid[j] > pi and self.radius[j] > 0.0:
+                                d = self.nearest_image(xi - self.x[j])
+                                reach = ri + self.radius[j] + extra
+                                if d.dot(d) < reach * reach:
+                                    if cnt < NB:
+                                        self.nbr[i, cnt] = j
+                                        cnt += 1
+                                    else:
+                                        ti.atomic_min(self.flags[F_NEIGHBOURS], self.pid[i])
             for a in range(1, cnt):
                 item = self.nbr[i, a]
                 key = self.pid[item]
