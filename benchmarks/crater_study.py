@@ -17,8 +17,8 @@ k_n = 400 N/m (with 1 mm beads twice the paper's dimensionless stiffness k_n / (
 scenes/study/gas_size has the paper's), about 4x the README scene's
 time per point.
 --precision runs the README scene in f64 and in mixed precision (time.precision), each from five
-starts 1e-7 m/s apart in the impact speed (0.9999998 to 1.0000002 m/s: a round-off-sized change
-that the bed's contacts amplify into a different run on the same bed), and compares the two precisions' final depth
+impact speeds 1e-4 m/s apart (0.9998 to 1.0002 m/s: a change far below the scatter it shows, which
+the bed's contacts amplify into a different run on the same bed), and compares the two precisions' final depth
 and stopping time against the run-to-run scatter those starts show (the mixed-precision check of
 the accuracy report's crater case).
 --report SWEEP_DIR ... checks the trends on the finished points of speed sweeps already run.
@@ -189,7 +189,11 @@ def sweep_tables(rows, nog, stf, stiff) -> str:
                                              "max overlap (d)", "wall s"], ks))
 
 
-SCATTER_V0 = (0.9999998, 0.9999999, 1.0, 1.0000001, 1.0000002)  # m/s: the scene's 1 m/s, steps of 1e-7
+# m/s: the scene's 1 m/s in steps of 1e-4. That changes the depth by about a micrometre and t_stop by
+# microseconds (d ~ v0^(2/3)), far below the scatter, but it decorrelates the runs at the impact: a
+# change of 1e-7 m/s grows only 100-fold per 5 ms in the intruder's speed and leaves the runs
+# correlated until about 25 ms of the 43 ms to the stop (measured on this scene).
+SCATTER_V0 = (0.9998, 0.9999, 1.0, 1.0001, 1.0002)
 PRECISION_KEYS = (("final_depth", "final depth", "mm", 1e3), ("t_stop", "t_stop", "ms", 1e3),
                   ("impulse_ratio", "gas/contact impulse", "-", 1.0))
 
@@ -205,8 +209,7 @@ def precision_report(rows) -> str:
     for r in sorted(rows, key=lambda r: (r.get("time.precision", ""), num(r, "intruder.velocity"))):
         prec = str(r.get("time.precision", "")).strip('"')
         runs.append([prec, r.get("intruder.velocity", ""), r.get("status", ""),
-                     *[f"{scale * num(r, k):.4g}" for k, _, _, scale in PRECISION_KEYS],
-                     f"{num(r, 'wall_seconds'):.0f}"])
+                     *[f"{scale * num(r, k):.4g}" for k, _, _, scale in PRECISION_KEYS]])
         if r.get("status") == "finished":
             by.setdefault(prec, []).append(r)
     summary = []
@@ -222,7 +225,7 @@ def precision_report(rows) -> str:
         summary.append([f"{what} ({unit})", f"{m['f64']:.4g} +- {sd['f64']:.2g}", f"{m['mixed']:.4g} +- {sd['mixed']:.2g}",
                         f"{diff:+.3g}", f"{bound:.3g}", "yes" if abs(diff) <= bound else "NO"])
     return (harness.markdown_table(["precision", "intruder.velocity (m/s)", "status", "final depth (mm)",
-                                    "t_stop (ms)", "gas/contact impulse", "wall s"], runs)
+                                    "t_stop (ms)", "gas/contact impulse"], runs)
             + "\n" + harness.markdown_table(["quantity", "f64: mean +- std", "mixed: mean +- std",
                                              "mixed - f64", "2 x standard error", "within the scatter"],
                                             summary))
@@ -283,10 +286,11 @@ def main(argv=None) -> int:
                      ["time.end=0.06", "render.interval=0.01", "output.plots=false"], args.jobs)
         section("f64 against mixed over perturbed starts", (
             "scenes/crater.toml in f64 and in mixed precision, each from the impact speeds "
-            + ", ".join(f"{v!r}" for v in SCATTER_V0) + " m/s (a change of 1e-7, which the contacts amplify "
-            "into independent runs), to t = 0.06 s (the sphere stops at about 44 ms). Within the scatter: the "
+            + ", ".join(f"{v!r}" for v in SCATTER_V0) + " m/s (steps of 1e-4, which the contacts amplify "
+            "into different runs on the same bed; physically about 1 um in depth), to t = 0.06 s (the sphere stops at about 44 ms). Within the scatter: the "
             "difference of the means at most twice its standard error. For scale, the Runs section has "
-            "the scatter over three beds.\n\n" + precision_report(rows)))
+            "the scatter over three beds. (The runs' wall times are not shown: two ran at a time, "
+            "beside other work.)\n\n" + precision_report(rows)))
         return 0
     stiff = [100.0, 400.0] if args.quick else [100.0, 200.0, 400.0, 800.0]
     rows = sweep(SCENE, out / "speeds", [f"intruder.velocity={vlist}"], ["render.interval=0.01"], args.jobs)
