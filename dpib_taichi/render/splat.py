@@ -80,7 +80,7 @@ KEY_EMPTY = (1 << 63) - 1
 #: id of the first extra sphere in a key's low 32 bits (beads use 0 .. n-1)
 SPHERE_ID0 = (1 << 31) - 1024
 
-vec3 = ti.types.vector(3, float)
+vec3 = ti.types.vector(3, ti.f32)  # rendering needs no f64: f32 whatever the run's precision
 
 
 @ti.func
@@ -139,9 +139,9 @@ class Splatter:
         o = eye
         d = f
         if ortho != 0:
-            o = eye + (xn * sx) * r + (yn * sy) * u
+            o = ti.cast(eye + (xn * sx) * r + (yn * sy) * u, ti.f32)
         else:
-            d = (f + (xn * sx) * r + (yn * sy) * u).normalized()
+            d = ti.cast((f + (xn * sx) * r + (yn * sy) * u).normalized(), ti.f32)
         return o, d
 
     @ti.func
@@ -261,27 +261,27 @@ class Splatter:
                 R = 0.0
                 base = bead_rgb
                 if sid >= SPHERE_ID0:
-                    c = self.sph_c[sid - SPHERE_ID0]
+                    c = ti.cast(self.sph_c[sid - SPHERE_ID0], ti.f32)
                     R = self.sph_r[sid - SPHERE_ID0]
-                    base = ti.cast(self.sph_rgb[sid - SPHERE_ID0], float)
+                    base = self.sph_rgb[sid - SPHERE_ID0]
                 else:
-                    c = x[sid]
+                    c = ti.cast(x[sid], ti.f32)
                     R = radius[sid]
                     if use_value != 0:
-                        base = ti.cast(self._colour(value[sid], vmin, inv_span, ncp), float)
+                        base = ti.cast(self._colour(value[sid], vmin, inv_span, ncp), ti.f32)
                 o, dr = self._ray(row, col, eye, r, u, f, sx, sy, ortho)
                 t = ti.max(_hit(o, dr, c, R), 0.0)
                 nrm = ((o + t * dr - c) / R).normalized()
                 hv = (light - dr).normalized()
                 lam = ti.max(nrm.dot(light), 0.0)
-                rgb = base * (k_a + k_d * lam)
+                rgb = ti.cast(base * (k_a + k_d * lam), ti.f32)
                 if lam > 0.0:
                     h = ti.max(nrm.dot(hv), 0.0)
                     h = h * h
                     h = h * h
                     h = h * h
                     h = h * h
-                    rgb += k_s * (h * h)  # (N.H)^32 by five squarings
+                    rgb += ti.cast(k_s * (h * h), ti.f32)  # (N.H)^32 by five squarings
             self.out[row, col] = ti.cast(ti.min(ti.max(rgb * 255.0 + 0.5, 0.0), 255.0), ti.u8)
         # 4. segments, serial (deterministic where segments cross)
         ti.loop_config(serialize=True)
