@@ -20,8 +20,9 @@ diagnostics (the maximum overlap).
 The inbox is zero outside forces() (list builds clear it, pass 2 clears each entry it adds),
 so pass 1 writes only the contacts' entries and pass 2 adds the nonzero ones: an entry of a
 pair that did not touch is exactly zero and skipped, which gives the bits of adding only the
-contacts. (A stamp per entry would do the same, at the price of a second scattered store per
-contact, about a quarter of pass 1's time on the crater bed.)
+contacts. (A stamp per entry does the same with a second scattered store per contact; measured
+paired on the crater bed, the two cost the same time, and the zeroed inbox holds 64 bytes a bead
+less.)
 
 Intruder (only when the DEM is built with one; nothing is allocated or compiled otherwise).
 Each bead tests its distance to the intruder's centre in pass 1 and, in contact, keeps its own
