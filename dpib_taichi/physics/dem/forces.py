@@ -17,12 +17,15 @@ read. So each bead's sum has a fixed order: the same bits for any thread count, 
 or list margin, without float atomics, and F_j = -F_i exactly. Float atomics are used only for
 diagnostics (the maximum overlap).
 
-The inbox is zero outside forces() (list builds clear it, pass 2 clears each entry it adds),
-so pass 1 writes only the contacts' entries and pass 2 adds the nonzero ones: an entry of a
-pair that did not touch is exactly zero and skipped, which gives the bits of adding only the
-contacts. (A stamp per entry does the same with a second scattered store per contact; measured
-paired on the crater bed, the two cost the same time, and the zeroed inbox holds 64 bytes a bead
-less.)
+The inbox is zero outside forces() (list builds clear it, pass 2 clears every entry it reads),
+so pass 1 writes only the contacts' entries and pass 2 adds all of a bead's entries without a
+test: an entry of a pair that did not touch is +0.0, and x + 0.0 = x for every x but -0.0,
+which these sums never hold (a sum is -0.0 only when both terms are, and each starts at m g,
+the torque at +0.0; only a gravity component given as -0.0 would start at -0.0). So this gives
+the bits of adding the contacts alone. Measured paired on the crater bed, the whole forces()
+call is about 1.1x faster than with a test that skips the zero entries (a branch that half
+the entries take either way), and the zeroed inbox holds 64 bytes a bead less than a stamp
+per entry would.
 
 Intruder (only when the DEM is built with one; nothing is allocated or compiled otherwise).
 Each bead tests its distance to the intruder's centre in pass 1 and, in contact, keeps its own
@@ -81,9 +84,10 @@ class Forces:
         Pass 1, over all beads: F_i = m_i g + own pairs (partners of higher pid, in pid
         order; the law evaluated once per pair) + walls (+ intruder, + external); the
         partner's share of each own pair in contact, (-F, (R_j n) x (-F_t)), goes to the
-        partner's inbox. Pass 2: each bead adds its nonzero inbox entries in owner-pid order
-        and clears them (the inbox is zero between calls), and with kick >= 1 takes the second
-        half kick, v += (dt/2) F/m, w += (dt/2) T/I (fixed beds excepted); with kick = 2
+        partner's inbox. Pass 2: each bead adds its inbox entries in owner-pid order (+0.0
+        for a pair that did not touch) and clears them (the inbox is zero between calls),
+        and with kick >= 1 takes the second half kick, v += (dt/2) F/m, w += (dt/2) T/I
+        (fixed beds excepted); with kick = 2
         also the next step's first half kick and drift (_kick_drift_bead: see advance()).
         Each bead's sum has a fixed order, so the bits do not depend on the thread count
         or the memory order, and F_j = -F_i exactly (momentum to round-off).
@@ -225,12 +229,10 @@ class Forces:
             ti_ = ti.cast(self.t[i], float)
             a0 = self.rev_start[i]
             for a in range(a0, ti.min(a0 + self.rev_n[i], P)):
-                c = self.inbox[a]
-                if (c[0] != 0.0 or c[1] != 0.0 or c[2] != 0.0 or c[3] != 0.0 or c[4] != 0.0
-                        or c[5] != 0.0):  # a contact of this call (the rest is exactly zero)
-                    fi += ti.Vector([c[0], c[1], c[2]])
-                    ti_ += ti.Vector([c[3], c[4], c[5]])
-                    self.inbox[a] = ti.Vector.zero(self.inbox.dtype, 6)
+                c = self.inbox[a]  # (+0.0 for a pair that did not touch: see the module docstring)
+                fi += ti.Vector([c[0], c[1], c[2]])
+                ti_ += ti.Vector([c[3], c[4], c[5]])
+                self.inbox[a] = ti.Vector.zero(self.inbox.dtype, 6)
             self.f[i] = ti.cast(fi, self.f.dtype)
             self.t[i] = ti.cast(ti_, self.t.dtype)
             if moving:
