@@ -281,8 +281,12 @@ class Forces:
                 self.c_f[i] = -F
                 self.c_t[i] = (RI * nrm).cross(-f_t)
                 worst = delta / (2.0 * ti.min(ri, RI))
-        self.int_dt[i] = ti.cast(d_new, self.int_dt.dtype)
-        self.c_on[i] = on
+        # stored only where they change (most beads never touch the intruder)
+        d_now = self.int_dt[i]
+        if on or d_now.dot(d_now) > 0.0:
+            self.int_dt[i] = ti.cast(d_new, self.int_dt.dtype)
+        if self.c_on[i] != on:
+            self.c_on[i] = on
         return f_b, t_b, worst
 
     @ti.kernel
