@@ -17,8 +17,8 @@ Modes:
         observed order (least-squares slope of log|error| against log(D/h), positive when the
         error falls as D/h grows; and against log(march seconds)).
     confinement (--widths W1 W2 W3 at one --dh): the same case in boxes W x W (in D) of the
-        same length; with --zc 8 the plate 8 D upstream (the box lengthened to keep the length
-        behind the sphere). Writes DIR/ib_drag/ib_drag_confinement_re<Re>_dh<dh>_t<t>[_zc<z>].csv
+        length (--length; with --zc 8 the plate 8 D upstream: give --length 4 D longer to keep
+        the length behind the sphere). Writes DIR/ib_drag/ib_drag_confinement_re<Re>_dh<dh>_t<t>[_zc<z>].csv
         and .md with the fit C = C_inf + k (D/W)^p through three widths. The resolution mode
         then prints a "confinement-corrected" column: the factor C(16 D wide, plate 8 D
         upstream)/C(8 D, 4 D) at that coarse D/h, assumed independent of D/h (the uncorrected
@@ -214,8 +214,11 @@ def confinement_factor(out_dir, re, width=8.0, zc=4.0):
                 f"C_D at t = {bb['t_end_DU']:g} D/U"
             return f, (f"direct: C({bb['width_D']:g} D wide, plate {bb['zc_D']:g} D upstream)/C({width:g} D, "
                        f"{zc:g} D) = {bb[key]:.4f}/{nn[key]:.4f} ({what}) at D/h = {bb['dh']:g} "
-                       f"({os.path.basename(big)}; the big box is itself slightly confined, so the "
-                       "corrected C_D stays an upper bound of the unbounded one)")
+                       f"({os.path.basename(big)}: `python -m benchmarks.ib_drag_accuracy --re {re:g} "
+                       f"--dh {bb['dh']:g} --widths {bb['width_D']:g} --zc {bb['zc_D']:g} --length "
+                       f"{bb['length_D']:g} --t-end {bb['t_end_DU']:g}`, the narrow box the same with --widths "
+                       f"{width:g} --zc {zc:g} --length {nn['length_D']:g}; the big box is itself slightly confined, so the corrected C_D stays an "
+                       "upper bound of the unbounded one)")
     parts, total = [], 1.0
     w = _study_factor(os.path.join(out_dir, f"ib_drag_confinement_re{_tag(re)}_dh*_t*[0-9].csv"), "width_D", width)
     def how(p):
