@@ -41,7 +41,7 @@ wl] may be nonzero), gravity, wall_on, law, skin (run-time values); int_dt, c_on
 blk_f, blk_t, int_wall_dt, int_overlap (with an intruder).
 forces reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt,
 pair_sm, wall_dt, wall_mask, rev_start, rev_n, inbox (and f_ext, the intruder's
-state); writes pair_dt, inbox, f, t, wall_dt, wall_mask, max_overlap, flags
+state, int_dt, c_on); writes pair_dt, inbox, f, t, wall_dt, wall_mask, max_overlap, flags
 (and int_dt, c_on, c_f, c_t; v, w with a kick, see forces()).
 intruder_contacts reads c_on, c_f, c_t, the intruder's x, v, w, vp, wp, int_wall_dt, box,
 wall_on (and f_fluid, t_fluid with a kick); writes blk_f, blk_t, int_wall_dt, the intruder's
@@ -244,7 +244,8 @@ class Forces:
     @ti.func
     def _bead_intruder(self, i, p, xi, vi, wi, vpi, wpi, ri, inv_mi, skin, dt):
         """Contact of bead i (pid p) with the intruder: (force, torque on the bead, overlap
-        fraction). Writes int_dt[i], c_on[i] and, in contact, c_f[i], c_t[i]."""
+        fraction). Reads int_dt[i], c_on[i] and writes them where they change (most beads never
+        touch the intruder); in contact writes c_f[i], c_t[i]."""
         B = self.body
         f_b = ti.Vector([0.0, 0.0, 0.0])
         t_b = ti.Vector([0.0, 0.0, 0.0])
