@@ -437,9 +437,9 @@ def run_ours(a, st, between=None):
         split["kick_drift"] += time.perf_counter() - t1
         t1 = time.perf_counter()
         if has_lists:
-            if d.rebuild[None]:
-                d.rebuild_lists()
-                rebuilds += 1
+            b = d.builds
+            d._lists_for_step(m.dt)  # (DEM.advance's: the rebuild test, the margin, the build)
+            rebuilds += d.builds - b
             sync()
             split["rebuild_lists"] += time.perf_counter() - t1
         else:

@@ -7,9 +7,11 @@ reverse lists and the partners' inbox. References:
   from laws.py's docstring, summed over all overlapping pairs, for a dense polydisperse cluster
   with random linear and angular velocities (relative tolerance 1e-12 of the largest force);
 - momentum: the pair forces sum to zero to round-off (1e-12 of the largest force);
+- the lists with fast beads: brute force over all pairs with each bead's allowance,
+  |x_i - x_j| < R_i + R_j + a_i + a_j;
 - determinism: the same beads in another memory order give the same bits, per pid, over 40 steps
   with contact history (each bead sums its pairs in pid order), and so do the narrowest and the
-  widest list margin;
+  widest list margin, and the lists with and without fast beads;
 - the cells' order (cell_order, also the beads' memory order after a reorder): a bijection onto
   0..n_cells-1 for grids of any shape, row-major when asked, consecutive columns of a 2^k square
   side by side (the Hilbert curve's defining property), and a reorder leaves the beads sorted by it;
@@ -50,7 +52,11 @@ def model():
 
 
 def _load(m, order):
+    """The cluster in memory order `order`, primed, with the widest margin (the margin a fresh
+    model starts from: the lists do not depend on what earlier tests adapted it to)."""
     pos, vel, w, r = _cluster()
+    m.dem.margin_now = m.dem.margin_range[1]
+    m.dem.margin[None] = m.dem.margin_now
     m.dem.load(pos[order], vel[order], w[order], r[order], density=GLASS["density"],
                pid=np.asarray(order, dtype=np.int32))
     m.dem.prime(m.dt)
@@ -178,10 +184,12 @@ def test_scans_in_two_levels_give_the_same_bits(model, monkeypatch):
 def test_list_margin_does_not_change_the_bits(model):
     """The margin (adapted at each build, DEM.adapt_margin) sets how many pairs are listed and how
     soon the lists are outlived, never which pairs touch: the narrowest and the widest give the
-    same bits over 60 steps of the exploding cluster (beads up to ~1 m/s, several rebuilds)."""
+    same bits over 60 steps of the exploding cluster (beads up to ~1 m/s, several rebuilds),
+    every bead with the slow allowance (the fast beads' is the next test's)."""
     m, _ = model
     d = m.dem
     lo, hi = d.margin_range
+    keep, d.fast_allowance = d.fast_allowance, 0.0
     runs, builds = [], []
     for margin in (lo, hi):
         _load(m, np.arange(N))
@@ -195,7 +203,91 @@ def test_list_margin_does_not_change_the_bits(model):
         builds.append(d.builds - b0)
         runs.append({k: _by_pid(d, k) for k in ("x", "v", "w", "f", "t")})
     d.margin_range = (lo, hi)
+    d.fast_allowance = keep
     assert builds[0] > builds[1] >= 1  # the narrow lists were rebuilt more often
+    for k in runs[0]:
+        np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
+
+
+def _fast_and_slow(m):
+    """The cluster spread to a pitch of 1.4 d (no contacts), every other bead (by pid) moving
+    at 5 times the speed that calls it fast (FAST_STEPS dt |v| > the slow allowance), the others
+    at rest; the widest slow margin."""
+    from dpib_taichi.physics.dem.constants import FAST_STEPS
+    d = m.dem
+    pos, _, _, r = _cluster()
+    pos = BOX / 2 + (pos - BOX / 2) * (1.4 / 0.95)
+    d.margin_now = d.margin_range[1]
+    d.margin[None] = d.margin_now
+    a_slow = 0.5 * d.margin_now
+    speed = 5.0 * a_slow / (FAST_STEPS * m.dt)
+    vel = np.zeros((N, 3))
+    vel[::2] = speed * np.random.default_rng(5).normal(size=(N // 2, 3)) / np.sqrt(3.0)
+    vel[::2] *= speed / np.linalg.norm(vel[::2], axis=1)[:, None]
+    d.load(pos, vel, np.zeros((N, 3)), r, density=GLASS["density"], pid=np.arange(N, dtype=np.int32))
+    d.prime(m.dt)
+    m.step_index = 0
+    return pos, r, np.where(np.arange(N) % 2 == 0, d.fast_allowance, a_slow)
+
+
+def test_fast_beads_lists_are_the_brute_force_lists(model):
+    """A bead that would move its slow allowance (half the margin) within FAST_STEPS steps gets
+    the fast allowance (FAST_ALLOWANCE d_min): the lists hold exactly the pairs with
+    |x_i - x_j| < R_i + R_j + a_i + a_j (brute force over all pairs, the allowances computed
+    here from the speeds), including pairs of two fast beads two binning cells apart along an
+    axis, which the 27 cells around the owner's do not reach."""
+    m, _ = model
+    d = m.dem
+    pos, r, allow = _fast_and_slow(m)
+    d.rebuild_lists(m.dt)
+    n = d.n[None]
+    np.testing.assert_array_equal(d.allow.to_numpy()[:n], allow)
+    assert d.fast_allowance > 0.5 * d.margin_now
+    dist = np.linalg.norm(pos[:, None] - pos[None, :], axis=2)
+    reach = r[:, None] + r[None, :] + allow[:, None] + allow[None, :]
+    own, pair_j = d.own_start.to_numpy(), d.pair_j.to_numpy()
+    h = BOX / d.grid[None].to_numpy()
+    far = 0
+    for i in range(n):
+        want = [j for j in range(i + 1, n) if dist[i, j] < reach[i, j]]
+        got = list(pair_j[own[i]:own[i + 1]])
+        assert got == want, i
+        far += sum(int(np.abs(np.floor(pos[i] / h) - np.floor(pos[j] / h)).max() >= 2) for j in got)
+    assert far > 0  # pairs beyond the 27 cells around the owner's were found
+    fast_pairs = sum(1 for i in range(0, n, 2) for j in range(i + 2, n, 2) if dist[i, j] < reach[i, j])
+    slow_reach = r[:, None] + r[None, :] + d.margin_now
+    assert fast_pairs > (dist < slow_reach)[::2, ::2].sum() / 2  # the fast beads reach farther
+
+
+def test_fast_beads_do_not_change_the_bits(model):
+    """The fast beads' allowance changes which pairs are listed and when the lists are rebuilt,
+    never which pairs touch: with and without it, and with lists built afresh at every step
+    (the reference: no rule decides when), the same bits over 80 steps of the spread cluster
+    of _fast_and_slow, whose fast beads run into the others (new contacts)."""
+    from dpib_taichi.physics.dem.constants import REBUILD_ASKED
+    m, _ = model
+    d = m.dem
+    keep = d.fast_allowance
+    runs, fast, builds = [], [], []
+    for a_fast, every in ((keep, False), (0.0, False), (keep, True)):
+        _fast_and_slow(m)
+        d.fast_allowance = a_fast
+        seen, b0, held = 0, d.builds, 0
+        for _ in range(80):
+            if every:
+                d.rebuild[None] = REBUILD_ASKED
+            b = d.builds
+            m.step()
+            if d.builds > b:
+                seen += int((d.allow.to_numpy()[:N] > 0.5 * d.margin_now).sum())
+        held = int(d.state()["hist_n"].sum())  # pairs in contact (with tangential history)
+        fast.append(seen)
+        builds.append(d.builds - b0)
+        runs.append({k: _by_pid(d, k) for k in ("x", "v", "w", "f", "t")})
+    d.fast_allowance = keep
+    assert fast[0] > 0 == fast[1] and builds[2] == 80 > builds[0] and held > 10
+    for k in runs[0]:
+        np.testing.assert_array_equal(runs[2][k], runs[0][k], err_msg=k)
     for k in runs[0]:
         np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
 

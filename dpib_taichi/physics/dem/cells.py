@@ -5,7 +5,8 @@ Cells. The box is cut into grid = max(1, floor(L / reach)) cells per axis, reach
 LIST_MARGIN d_min (constants.cell_reach: the farthest a listed pair can be apart), the axis of
 most cells halved while there are more than the cell capacity; inv_h = grid / L. A bead at x
 is in the cell cc = clamp(floor(x inv_h), 0, grid - 1), so every pair a list needs lies in
-the 27 cells around the owner's.
+the 27 cells around the owner's, unless a fast bead's allowance reaches farther (lists.py: its
+search then takes the cells within its reach, cell_span).
 
 Periodic sides (only in a DEM built with periodic=True; nothing of this is compiled otherwise).
 The axes named at configure() (x and/or y) have no faces: a pair vector takes the nearest
@@ -162,6 +163,14 @@ class Cells:
         g = self.grid[None]
         c = ti.cast(ti.floor(p * self.inv_h[None]), ti.i32)
         return ti.max(ti.min(c, g - 1), 0)
+
+    @ti.func
+    def cell_span(self, p, wrap):
+        """The cell coordinates of the point p for a search's bounds: clamped to the grid on the
+        axes with wrap[a] = 0, on the wrapped ones taken to [-1, grid] (the search wraps them)."""
+        g = self.grid[None]
+        c = ti.cast(ti.floor(ti.max(ti.min(p * self.inv_h[None], g), -1.0)), ti.i32)
+        return ti.select(wrap != 0, c, ti.max(ti.min(c, g - 1), 0))
 
     @ti.func
     def cell_index(self, cc):

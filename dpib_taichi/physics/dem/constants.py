@@ -9,6 +9,14 @@ SKIN = 0.1   # contact-detection skin, fraction of the smallest diameter (laws.c
 LIST_MARGIN = 0.3  # neighbour lists reach at most this far beyond contact, fraction of the smallest diameter
 LIST_MARGIN_MIN = 0.1  # ... and at least this far (DEM.adapt_margin chooses in between)
 MARGIN_SHORT, MARGIN_LONG, MARGIN_STEP = 20, 50, 1.25  # lists outlived within SHORT steps: widen by STEP
+# fast beads (lists.py): a bead that would move its slow allowance (half the margin) within
+# FAST_STEPS steps, by |vp| tau + |F/m| tau^2 / 2 with tau = FAST_STEPS dt, is given the
+# allowance FAST_ALLOWANCE d_min instead (its own list and its partners' reach that much farther)
+FAST_STEPS = 50
+FAST_ALLOWANCE = 0.3
+# what set the rebuild flag (bits): a slow bead, a fast bead moved past its allowance; asked for
+# (a reorder, beads taken out); DEM.adapt_margin widens the margin only on a slow bead's
+REBUILD_SLOW, REBUILD_FAST, REBUILD_ASKED = 1, 2, 4
 # right after a build every pair within SKIN of contact is listed (the window test's reach)
 assert SKIN <= LIST_MARGIN_MIN <= LIST_MARGIN
 NEIGHBOURS = 32  # neighbour-list entries per bead

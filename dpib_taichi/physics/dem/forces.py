@@ -96,7 +96,7 @@ class Forces:
         the pair does not touch); more own contacts than history slots set the overflow flag.
 
         Reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt, pair_sm,
-        wall_dt, wall_mask, rev_start, rev_n, inbox (and x_ref, margin with kick = 2);
+        wall_dt, wall_mask, rev_start, rev_n, inbox (and x_ref, allow, margin with kick = 2);
         writes pair_dt, inbox, f, t (and v, w with kick; x, vp, wp, rebuild
         with kick = 2), wall_dt, wall_mask, max_overlap, flags.
         """

@@ -37,7 +37,7 @@ import taichi as ti
 
 from ..layout import allocate
 from . import layout
-from .constants import LEAVING_CAPACITY, N_FLAGS
+from .constants import LEAVING_CAPACITY, N_FLAGS, REBUILD_ASKED
 
 BIG = 2 ** 31 - 1
 
@@ -168,7 +168,7 @@ class Guards:
         for u in range(m):
             self._park(self.leaving[u], base + u, box)
         self.n_escaped[None] = base + m
-        self.rebuild[None] = 1
+        self.rebuild[None] |= REBUILD_ASKED
 
     @ti.kernel
     def _park_serial(self):
@@ -181,7 +181,7 @@ class Guards:
                 k = self.n_escaped[None]
                 self.n_escaped[None] = k + 1
                 self._park(i, k, box)
-        self.rebuild[None] = 1
+        self.rebuild[None] |= REBUILD_ASKED
 
     @ti.kernel
     def check_state(self):

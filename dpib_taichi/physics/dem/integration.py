@@ -17,7 +17,7 @@ kernel (and the intruder's inside its contact sum). prime() evaluates the forces
 dt = 0 (no tangential displacement accrued).
 
 Fields: fixed (run-time: 1 for a fixed bed, whose beads never move).
-kick_drift reads f, t, inv_mass, inv_inertia, x_ref, margin, fixed, box, per_on; writes v, w,
+kick_drift reads f, t, inv_mass, inv_inertia, x_ref, allow, margin, fixed, box, per_on; writes v, w,
 x, vp, wp, rebuild. predict_static reads v, w; writes vp, wp.
 """
 
@@ -25,6 +25,7 @@ import taichi as ti
 
 from ..layout import allocate
 from . import layout
+from .constants import REBUILD_FAST, REBUILD_SLOW
 
 
 class Integration:
@@ -57,7 +58,7 @@ class Integration:
             body.kick_drift(dt)
         for s in range(k):
             kick = 2 if s < k - 1 else 1
-            self._lists_for_step()
+            self._lists_for_step(dt)
             self.forces(dt, kick)
             if body is not None:
                 self.intruder_contacts(dt, kick)
@@ -86,7 +87,7 @@ class Integration:
     def kick_drift(self, dt: float):
         """Half kick, drift, and the velocity prediction for the dashpots (_kick_drift_bead).
 
-        Reads f, t, inv_mass, inv_inertia, x_ref, margin; writes v, w, x, vp, wp, rebuild.
+        Reads f, t, inv_mass, inv_inertia, x_ref, allow, margin; writes v, w, x, vp, wp, rebuild.
         """
         half_margin = 0.5 * self.margin[None]
         moving = self.fixed[None] == 0
@@ -99,10 +100,11 @@ class Integration:
         """v^{n+1/2} = v^n + (dt/2) a^n, x^{n+1} = x^n + dt v^{n+1/2},
         vp = v^{n+1/2} + (dt/2) a^n (same for w, wp), for bead i.
 
-        Sets rebuild when a bead has moved so far that the lists may miss a contact of the
-        coming kick window: |x - x_ref| + |vp| dt/2 > margin/2 (a pair left out at the build
-        was at least margin apart; while every bead stays under the bound, its gap exceeds
-        (|vp_a| + |vp_b|) dt/2, more than it can close within the window). On a periodic axis the
+        Sets rebuild (REBUILD_SLOW or _FAST by the bead's allowance: above half_margin, the
+        slow one, it is fast) when a bead has moved so far that the lists may miss a contact of
+        the coming kick window: |x - x_ref| + |vp| dt/2 > a (its allowance, lists.py: a pair
+        left out at the build was at least a_a + a_b apart; while every bead stays under its
+        bound, the gap exceeds (|vp_a| + |vp_b|) dt/2, more than it can close within the window). On a periodic axis the
         new position is wrapped into [0, L) (x <- x - L floor(x/L)) and the move is taken to the
         nearest image.
         """
@@ -127,8 +129,9 @@ class Integration:
         self.wp[i] = ti.cast(self.w[i] + dw, self.wp.dtype)
         move = self.nearest_image(self.x[i] - self.x_ref[i])
         vp2 = self.vp[i].dot(self.vp[i])
-        allowed = half_margin * (1.0 - 1e-6)  # strictly inside: no tie decides a contact
+        a_i = self.allow[i]
+        allowed = a_i * (1.0 - 1e-6)  # strictly inside: no tie decides a contact
         if vp2 > 0.0:
             allowed -= 0.5 * dt * ti.sqrt(vp2)
         if allowed < 0.0 or move.dot(move) > allowed * allowed:
-            self.rebuild[None] = 1
+            ti.atomic_or(self.rebuild[None], REBUILD_FAST if a_i > half_margin else REBUILD_SLOW)

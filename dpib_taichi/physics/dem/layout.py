@@ -9,7 +9,7 @@ C: binning-cell capacity; P = N * PAIRS_PER_BEAD: the pair store.
 Roles (physics/layout.py): "low" (f32 under time.precision = "mixed") are v, w, vp, wp, f, t,
 f_ext, the inbox of partner forces, the pair coefficient pair_sm (sqrt(m_eff)) and the spring
 histories hist_dt, pair_dt, wall_dt, int_dt; "real" the rest: x, radius, mass, inv_mass,
-inv_inertia, x_ref, the reorder scratch tmp_v, tmp_s (x passes through them), the laws, the
+inv_inertia, x_ref, allow, the reorder scratch tmp_v, tmp_s (x passes through them), the laws, the
 intruder's contact sums c_f, c_t, blk_* and its wall history int_wall_dt (6 entries), and the
 guards' sums.
 """
@@ -46,8 +46,8 @@ def list_fields(N: int, S: int, NB: int, scan=SCAN_BLOCKS_CPU) -> list:
     builds and in checkpoints), the row lists nbr_n, nbr (the build's scratch), the packed half
     lists own_start, pair_j, pair_owner, rpos, pair_dt, pair_sm (sqrt(m_eff)), the reverse
     index rev_n, rev_fill, rev_start, rev and the scan scratch bead_block, the inbox of forces
-    and torques on partners, x_ref (positions at the last build),
-    rebuild and margin."""
+    and torques on partners, x_ref (positions at the last build) beside allow (how far each bead
+    may move before the lists are rebuilt), rebuild and margin."""
     P = N * PAIRS_PER_BEAD
     return [Field("hist_n", "i32", (N,)), Field("hist_pid", "i32", (N, S)), Field("hist_dt", "low", (N, S), 3),
             Field("nbr_n", "i32", (N,)), Field("nbr", "i32", (N, NB)), Field("own_start", "i32", (N + 1,)),
@@ -55,7 +55,7 @@ def list_fields(N: int, S: int, NB: int, scan=SCAN_BLOCKS_CPU) -> list:
             Field("pair_dt", "low", (P,), 3), Field("pair_sm", "low", (P,)), Field("rev_n", "i32", (N,)),
             Field("rev_fill", "i32", (N,)), Field("rev_start", "i32", (N + 1,)),
             Field("rev", "i32", (P,)), Field("inbox", "low", (P,), 6),
-            Field("x_ref", "real", (N,), 3), Field("rebuild", "i32", ()),
+            Field("x_ref", "real", (N,), 3, "ref"), Field("allow", "real", (N,), 0, "ref"), Field("rebuild", "i32", ()),
             Field("margin", "real", ())] + scan_fields("bead_block", N, scan)
 
 

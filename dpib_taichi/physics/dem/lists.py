@@ -3,22 +3,31 @@ lists, the margin they reach beyond contact, and the history slots that carry th
 springs across a list build, a reorder and a checkpoint.
 
 Lists. A pair (i, j) is listed once, by the bead of lower pid (its owner), when
-|x_i - x_j| < R_i + R_j + margin, its partners in pid order (build_neighbours, from the cells
-of bin()). The rows are packed (CSR): i's pairs are the entries e in [own_start[i],
-own_start[i + 1]), each with its partner pair_j[e], its inbox position rpos[e], the pair's
-tangential displacement pair_dt[e] (zero: no history) and sqrt(m_eff) pair_sm[e]. The reverse
-lists tell each bead j which owners list it: rev[rev_start[j] : + rev_n[j]], in owner-pid
-order; forces() leaves the partner's share of a pair in contact in inbox[rpos[e]], and the
-partner adds its inbox in that order and clears it (the inbox is zero between calls; a build
-clears it too). The order by pid makes each bead's
+|x_i - x_j| < R_i + R_j + a_i + a_j (a: each bead's allowance, below), its partners in pid
+order (build_neighbours, from the cells of bin(): the cells within R_i + R_max + a_i + a_max
+of x_i, the 27 around its own unless fast beads reach farther). The rows are packed (CSR):
+i's pairs are the entries e in [own_start[i], own_start[i + 1]), each with its partner
+pair_j[e], its inbox position rpos[e], the pair's tangential displacement pair_dt[e] (zero: no
+history) and sqrt(m_eff) pair_sm[e]. The reverse lists tell each bead j which owners list it:
+rev[rev_start[j] : + rev_n[j]], in owner-pid order; forces() leaves the partner's share of a
+pair in contact in inbox[rpos[e]], and the partner adds its inbox in that order and clears it
+(the inbox is zero between calls; a build clears it too). The order by pid makes each bead's
 force sum independent of when the lists were built and of the memory order.
 
-Rebuild rule. Each build records x_ref; kick_drift sets `rebuild` when a bead has moved so far
-that a pair left out (at least `margin` apart at the build) could touch within the coming
-kick window: |x - x_ref| + |vp| dt/2 > margin/2. adapt_margin() chooses the margin for each
-build within [LIST_MARGIN_MIN, LIST_MARGIN] d_min from how long the last lists lasted; the
-forces do not depend on it (every pair that can touch within the window is listed), so it
-changes the speed only, never the bits.
+Rebuild rule. Each build records x_ref and each bead's allowance allow = a; kick_drift sets
+`rebuild` when a bead has moved so far that a pair left out (at least a_i + a_j apart at the
+build) could touch within the coming kick window: |x - x_ref| + |vp| dt/2 > a. The slow
+allowance is half the margin, which adapt_margin() chooses for each build within
+[LIST_MARGIN_MIN, LIST_MARGIN] d_min from how long the last lists lasted and what ended them.
+Fast beads, those that would move the slow allowance within FAST_STEPS steps at their speed and
+acceleration (|vp| tau + |F/m| tau^2 / 2, tau = FAST_STEPS dt), get FAST_ALLOWANCE d_min: in an
+impact the beads around the intruder move at up to its speed while the rest of the bed barely
+moves, and one allowance for all is outlived by the splash within ~10 steps while it lists
+every pair of the bed 0.3 d_min wide. Crater scene, steps 300-700 (the impact): one margin for
+all, lists lasting 11.1 steps at 5.11 pairs per bead; with fast beads (11-19% of the bed),
+20.0 steps at 4.48 pairs per bead. Without a periodic axis only (a wrapped search visits
+three cells along it). The forces do not depend on the allowances (every pair
+that can touch within the window is listed), so they change the speed only, never the bits.
 
 History. Between builds a pair's tangential displacement d_t lives in the owner's list entry
 (the partner holds no copy; its d_t is the negative), read and rewritten in sequence by the
@@ -30,10 +39,10 @@ than slots sets F_OVERFLOW and stops the run. hist_in_lists (host) says whether 
 entries hold the history (then the slots are stale).
 
 Fields: nbr_n, nbr (the build's unpacked rows), own_start, pair_j, pair_owner, rpos, pair_dt,
-pair_sm, rev_n, rev_fill, rev_start, bead_block, rev, inbox, x_ref,
-rebuild, margin; hist_n, hist_pid, hist_dt.
-build_neighbours reads x, radius, inv_mass, pid, the cells, hist_n, hist_pid, hist_dt; writes
-the list fields, x_ref, rebuild, flags. history_to_slots reads own_start, pair_j, pair_dt, pid;
+pair_sm, rev_n, rev_fill, rev_start, bead_block, rev, inbox, x_ref, allow,
+rebuild (bits: REBUILD_SLOW, _FAST, _ASKED), margin; hist_n, hist_pid, hist_dt.
+build_neighbours reads x, vp, f, radius, inv_mass, pid, margin, d_max, the cells, hist_n,
+hist_pid, hist_dt; writes the list fields, allow, x_ref, rebuild, flags. history_to_slots reads own_start, pair_j, pair_dt, pid;
 writes hist_n, hist_pid, hist_dt, flags.
 """
 
@@ -42,7 +51,8 @@ import taichi as ti
 from ..layout import allocate
 from . import layout
 from .cells import collect
-from .constants import LIST_MARGIN, LIST_MARGIN_MIN, MARGIN_LONG, MARGIN_SHORT, MARGIN_STEP, PAIRS_PER_BEAD
+from .constants import (FAST_ALLOWANCE, FAST_STEPS, LIST_MARGIN, LIST_MARGIN_MIN, MARGIN_LONG, MARGIN_SHORT,
+                        MARGIN_STEP, PAIRS_PER_BEAD, REBUILD_FAST, REBUILD_SLOW)
 from .guards import F_NEIGHBOURS, F_OVERFLOW
 
 
@@ -62,11 +72,15 @@ class NeighbourLists:
         self.since_build = 0  # DEM steps since the last list build
         self.margin_range = (0.0, 0.0)
         self.margin_now = 0.0
+        self.fast_allowance = 0.0
 
-    def _configure_lists(self, d_min):
-        """The margin's range for beads of smallest diameter d_min; the first lists the widest."""
+    def _configure_lists(self, d_min, periodic=False):
+        """The margin's range for beads of smallest diameter d_min, the first lists the widest;
+        the fast beads' allowance (none with a periodic axis: a wrapped search visits at most
+        three cells along it, so no pair may reach farther than a cell)."""
         self.margin_range = (LIST_MARGIN_MIN * d_min, LIST_MARGIN * d_min)
         self.margin_now = self.margin_range[1]
+        self.fast_allowance = FAST_ALLOWANCE * d_min if not periodic else 0.0
         self.margin[None] = self.margin_now
 
     @ti.func
@@ -76,67 +90,84 @@ class NeighbourLists:
         return self.own_start[i], ti.min(self.own_start[i + 1], self.pair_capacity)
 
     @ti.kernel
-    def build_neighbours(self):
-        """Half Verlet lists: every j with pid_j > pid_i and |x_i - x_j| < R_i + R_j + margin,
+    def build_neighbours(self, a_fast: float, tau: float):
+        """Half Verlet lists: every j with pid_j > pid_i and |x_i - x_j| < R_i + R_j + a_i + a_j,
         ordered by pid; then the reverse lists (who lists i), ordered by the owner's pid.
+
+        The allowances a_i first: a_fast for a bead that would move more than the slow one
+        (half the margin) within tau at its speed and acceleration, |vp| tau + |F/m| tau^2/2,
+        half the margin for the others (and for all with tau = 0).
 
         The order by partner pid makes each bead's force sum independent of
         when the lists were built and of the memory order. Beads taken out of the run
         (radius 0, park_escaped) are listed with nobody. The inbox is cleared.
         Each new entry takes its pair's tangential displacement from the owner's slots
         (history_to_slots() must have run since the last force evaluation; zero when none).
-        Reads x, radius, inv_mass, pid, cells, hist_n, hist_pid, hist_dt; writes nbr_n, nbr, own_start,
-        pair_j, pair_owner, pair_dt, pair_sm, rpos, rev_n, rev_fill, rev_start, bead_block, rev,
-        inbox, x_ref, rebuild, flags.
+        Reads x, vp, f, radius, inv_mass, pid, margin, d_max, cells, hist_n, hist_pid, hist_dt;
+        writes allow, nbr_n, nbr, own_start, pair_j, pair_owner, pair_dt, pair_sm, rpos, rev_n,
+        rev_fill, rev_start, bead_block, rev, inbox, x_ref, rebuild, flags.
         """
         g = self.grid[None]
-        extra = self.margin[None]
+        a_slow = 0.5 * self.margin[None]
         NB = ti.static(self.max_neighbours)
         P = ti.static(self.pair_capacity)
         n = self.n[None]
         for i in range(n):
             self.rev_n[i] = 0
             self.rev_fill[i] = 0
+            a_i = a_slow
+            if tau > 0.0:  # how far the bead would go in FAST_STEPS steps at its speed and acceleration
+                vp, fi = self.vp[i], self.f[i]
+                go = ti.sqrt(vp.dot(vp)) * tau + 0.5 * ti.sqrt(fi.dot(fi)) * self.inv_mass[i] * tau * tau
+                if go > a_slow:
+                    a_i = a_fast
+            self.allow[i] = a_i
+        a_max = a_fast if tau > 0.0 else a_slow
+        r_max = 0.5 * self.d_max[None]
         f = self.fast_axis[None]  # one-hot: the axis along which cells are consecutive
         gf = g.dot(f)
         fa = 0 * f[0] + 1 * f[1] + 2 * f[2]
         s1 = 1 if fa == 0 else 0  # the two other axes, s1 < s2
         s2 = 1 if fa == 2 else 2
-        wrap_f = 0
+        wrap = ti.Vector([0, 0, 0])
         if ti.static(self.has_periodic):
-            wrap_f = self.per_on[0] * f[0] + self.per_on[1] * f[1]
+            wrap = ti.Vector([self.per_on[0], self.per_on[1], 0])
+        wrap_f = wrap.dot(f)
         for i in range(n):
-            xi, ri, pi = self.x[i], self.radius[i], self.pid[i]
-            cc = self.cell_coords(xi)
+            xi, ri, pi, a_i = self.x[i], self.radius[i], self.pid[i], self.allow[i]
             cnt = 0
-            # the 27 cells around i's as 9 columns of 3 cells along the fast axis: a column's
-            # cells are consecutive in the cell order, so (without a wrap along the fast axis)
-            # their beads are one range of cell_list; the row is sorted by pid below, so the
-            # order of the search does not matter
-            for t in range(9 if ri > 0.0 else 0):
-                u = cc[s1] + t % 3 - 1
-                v = cc[s2] + t // 3 - 1
-                if ti.static(self.has_periodic):
-                    if (s1 == 0 and self.per_on[0]) or (s1 == 1 and self.per_on[1]):
-                        u = (u + g[s1]) % g[s1]
-                    if s2 == 1 and self.per_on[1]:
-                        v = (v + g[s2]) % g[s2]
-                if 0 <= u < g[s1] and 0 <= v < g[s2]:
+            # the cells within the farthest reach of i's pairs (R_i + R_max + a_i + a_max; 27
+            # cells around i's at most, unless i or its partners are fast), as columns along
+            # the fast axis: a column's cells are consecutive in the cell order, so (without a
+            # wrap along the fast axis) their beads are one range of cell_list; the row is
+            # sorted by pid below, so the order of the search does not matter
+            far = ri + r_max + a_i + a_max
+            lo, hi = self.cell_span(xi - far, wrap), self.cell_span(xi + far, wrap)
+            if ti.static(self.has_periodic):  # no pair reaches beyond a cell on a wrapped axis
+                hi = ti.select(wrap != 0, ti.min(hi, lo + 2), hi)
+            lf, hf = lo.dot(f), hi.dot(f)
+            for u0 in range(lo[s1], hi[s1] + 1 if ri > 0.0 else lo[s1]):
+                for v0 in range(lo[s2], hi[s2] + 1):
+                    u, v = u0, v0
+                    if ti.static(self.has_periodic):
+                        if wrap[s1]:
+                            u = (u + g[s1]) % g[s1]
+                        if wrap[s2]:
+                            v = (v + g[s2]) % g[s2]
                     q = ti.Vector([0, 0, 0])
                     q[s1] = u
                     q[s2] = v
                     col = self.cell_index(q)  # the column's first cell (fast coordinate 0)
-                    cf = cc.dot(f)
-                    for piece in range(3 if wrap_f else 1):
-                        lo, hi = ti.max(cf - 1, 0), ti.min(cf + 1, gf - 1)
-                        if wrap_f:  # one cell per piece, wrapped (gf >= 3: three distinct cells)
-                            lo = (cf - 1 + piece + gf) % gf
-                            hi = lo
-                        for k in range(self.cell_start[col + lo], self.cell_start[col + hi + 1]):
+                    for piece in range(hf - lf + 1 if wrap_f else 1):
+                        c0, c1 = lf, hf
+                        if wrap_f:  # one cell per piece, wrapped (at most three distinct cells)
+                            c0 = (lf + piece + gf) % gf
+                            c1 = c0
+                        for k in range(self.cell_start[col + c0], self.cell_start[col + c1 + 1]):
                             j = self.cell_list[k]
                             if self.pid[j] > pi and self.radius[j] > 0.0:
                                 d = self.nearest_image(xi - self.x[j])
-                                reach = ri + self.radius[j] + extra
+                                reach = ri + self.radius[j] + a_i + self.allow[j]
                                 if d.dot(d) < reach * reach:
                                     if cnt < NB:
                                         self.nbr[i, cnt] = j
@@ -198,10 +229,14 @@ class NeighbourLists:
                 self.inbox[a] = ti.Vector.zero(self.inbox.dtype, 6)  # (forces() keeps it zero)
         self.rebuild[None] = 0
 
-    def rebuild_lists(self):
+    def rebuild_lists(self, dt: float = 0.0):
+        """Sync the history to the slots, bin, build the lists; dt > 0: with the fast beads of a
+        step of dt (FAST_STEPS steps ahead), dt = 0: every bead with the slow allowance."""
         self.sync_history()
         self.bin()
-        self.build_neighbours()
+        a_slow = 0.5 * self.margin_now
+        fast = dt > 0.0 and self.fast_allowance > a_slow
+        self.build_neighbours(self.fast_allowance if fast else a_slow, FAST_STEPS * dt if fast else 0.0)
         self.hist_in_lists = True
         self.builds += 1
         self.since_build = 0
@@ -241,30 +276,34 @@ class NeighbourLists:
                 self.hist_dt[p, u] = ti.Vector.zero(self.hist_dt.dtype, 3)
             self.hist_n[p] = h
 
-    def adapt_margin(self):
-        """Choose the list margin for the coming build from how long the last lists lasted.
+    def adapt_margin(self, why: int = REBUILD_SLOW):
+        """Choose the list margin (twice the slow allowance) for the coming build from how long
+        the last lists lasted and what ended them (why: the rebuild bits).
 
         A wide margin lists more pairs (every step walks them); a narrow one is outlived sooner
-        (every build costs about as much as a few dozen steps). Lists outlived within
-        MARGIN_SHORT steps widen it by MARGIN_STEP, lists that lasted past MARGIN_LONG narrow
-        it, within [LIST_MARGIN_MIN, LIST_MARGIN] d_min (the cells are sized for the widest).
+        (every build costs about as much as a few dozen steps). Lists a slow bead outlived
+        within MARGIN_SHORT steps widen it by MARGIN_STEP; lists a fast bead outlived first, or
+        that lasted past MARGIN_LONG, narrow it (a fast bead's allowance does not depend on
+        it; a narrower margin lists fewer pairs and calls more beads fast); within
+        [LIST_MARGIN_MIN, LIST_MARGIN] d_min (the cells are sized for the widest).
         The forces do not depend on the margin (every pair that can touch within the window is
         listed, whatever the margin), so this changes the speed only, never the bits.
         """
         lo, hi = self.margin_range
         m = self.margin_now
-        if self.since_build < MARGIN_SHORT:
+        if why & REBUILD_SLOW and self.since_build < MARGIN_SHORT:
             m = min(hi, m * MARGIN_STEP)
-        elif self.since_build > MARGIN_LONG:
+        elif (why & REBUILD_FAST and not why & REBUILD_SLOW) or self.since_build > MARGIN_LONG:
             m = max(lo, m / MARGIN_STEP)
         if m != self.margin_now:
             self.margin_now = m
             self.margin[None] = m
 
-    def _lists_for_step(self):
+    def _lists_for_step(self, dt: float):
         """After the drift: the lists rebuilt when kick_drift flagged a bead that moved too far
-        for them (one integer read back per step)."""
-        if self.rebuild[None]:
-            self.adapt_margin()
-            self.rebuild_lists()
+        for them, or a rebuild was asked for (one integer read back per step)."""
+        why = self.rebuild[None]
+        if why:
+            self.adapt_margin(why)
+            self.rebuild_lists(dt)
         self.since_build += 1

@@ -29,6 +29,7 @@ from taichi.lang.util import to_numpy_type
 
 from ..layout import allocate, put
 from . import layout
+from .constants import REBUILD_ASKED
 
 
 def nonzero_rows(a: np.ndarray) -> tuple:
@@ -300,4 +301,4 @@ class BeadState:
             self._permute(self.f_ext, self.tmp_v, n)
         if ti.static(self.has_body):
             self._permute(self.int_dt, self.tmp_v, n)
-        self.rebuild[None] = 1  # the lists hold memory indices
+        self.rebuild[None] |= REBUILD_ASKED  # the lists hold memory indices
