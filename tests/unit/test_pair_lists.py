@@ -292,6 +292,22 @@ def test_fast_beads_do_not_change_the_bits(model):
         np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
 
 
+def test_no_fast_beads_with_wide_sizes_or_a_periodic_axis(model):
+    """The fast allowance (FAST_ALLOWANCE d_min) is given only where a row can hold it:
+    d_max <= FAST_SIZES d_min, and no periodic axis (a wrapped search visits three cells)."""
+    from dpib_taichi.physics.dem.constants import FAST_ALLOWANCE, FAST_SIZES
+    m, _ = model
+    law_pp, law_pw = m.scene.derived["law_pp"], m.scene.derived["law_pw"]
+    walls = ["x-", "x+", "y-", "y+", "z-"]
+    d = DEM(64, 4096, 16)
+    for d_min, fast in ((1e-3, True), (1.01e-3 / FAST_SIZES, True), (0.99e-3 / FAST_SIZES, False)):
+        d.configure([BOX] * 3, walls, [0.0, 0.0, 0.0], law_pp, law_pw, 1e-3, d_min=d_min)
+        assert d.fast_allowance == (FAST_ALLOWANCE * d_min if fast else 0.0)
+    p = DEM(64, 4096, 16, periodic=True)
+    p.configure([BOX] * 3, ["z-"], [0.0, 0.0, 0.0], law_pp, law_pw, 1e-3, periodic=("x",))
+    assert p.fast_allowance == 0.0
+
+
 def test_list_and_pair_store_overflow_stop_the_run(model):
     m, _ = model
     d = m.dem

@@ -14,6 +14,10 @@ MARGIN_SHORT, MARGIN_LONG, MARGIN_STEP = 20, 50, 1.25  # lists outlived within S
 # allowance FAST_ALLOWANCE d_min instead (its own list and its partners' reach that much farther)
 FAST_STEPS = 50
 FAST_ALLOWANCE = 0.3
+# ... for beads of d_max <= FAST_SIZES d_min only: a bead's row holds up to NEIGHBOURS partners,
+# and a bead of d_max among beads of d_min at solid fraction 0.6, all fast, has on average about
+# 21 within a gap of 2 FAST_ALLOWANCE d_min at d_max = 1.5 d_min, 28 at 2 d_min
+FAST_SIZES = 1.5
 # what set the rebuild flag (bits): a slow bead, a fast bead moved past its allowance; asked for
 # (a reorder, beads taken out); DEM.adapt_margin widens the margin only on a slow bead's
 REBUILD_SLOW, REBUILD_FAST, REBUILD_ASKED = 1, 2, 4

@@ -19,15 +19,16 @@ Rebuild rule. Each build records x_ref and each bead's allowance allow = a; kick
 build) could touch within the coming kick window: |x - x_ref| + |vp| dt/2 > a. The slow
 allowance is half the margin, which adapt_margin() chooses for each build within
 [LIST_MARGIN_MIN, LIST_MARGIN] d_min from how long the last lists lasted and what ended them.
-Fast beads, those that would move the slow allowance within FAST_STEPS steps at their speed and
-acceleration (|vp| tau + |F/m| tau^2 / 2, tau = FAST_STEPS dt), get FAST_ALLOWANCE d_min: in an
+Fast beads, those that would move the slow allowance within FAST_STEPS steps at their speed
+and acceleration (|vp| tau + |F/m| tau^2 / 2, tau = FAST_STEPS dt), get FAST_ALLOWANCE d_min: in an
 impact the beads around the intruder move at up to its speed while the rest of the bed barely
 moves, and one allowance for all is outlived by the splash within ~10 steps while it lists
 every pair of the bed 0.3 d_min wide. Crater scene, steps 300-700 (the impact): one margin for
 all, lists lasting 11.1 steps at 5.11 pairs per bead; with fast beads (11-19% of the bed),
 20.0 steps at 4.48 pairs per bead. Without a periodic axis only (a wrapped search visits
-three cells along it). The forces do not depend on the allowances (every pair
-that can touch within the window is listed), so they change the speed only, never the bits.
+three cells along it), and for d_max <= FAST_SIZES d_min (the rows' capacity). The forces do
+not depend on the allowances (every pair that can touch within the window is listed), so they
+change the speed only, never the bits.
 
 History. Between builds a pair's tangential displacement d_t lives in the owner's list entry
 (the partner holds no copy; its d_t is the negative), read and rewritten in sequence by the
@@ -51,8 +52,8 @@ import taichi as ti
 from ..layout import allocate
 from . import layout
 from .cells import collect
-from .constants import (FAST_ALLOWANCE, FAST_STEPS, LIST_MARGIN, LIST_MARGIN_MIN, MARGIN_LONG, MARGIN_SHORT,
-                        MARGIN_STEP, PAIRS_PER_BEAD, REBUILD_FAST, REBUILD_SLOW)
+from .constants import (FAST_ALLOWANCE, FAST_SIZES, FAST_STEPS, LIST_MARGIN, LIST_MARGIN_MIN, MARGIN_LONG,
+                        MARGIN_SHORT, MARGIN_STEP, PAIRS_PER_BEAD, REBUILD_FAST, REBUILD_SLOW)
 from .guards import F_NEIGHBOURS, F_OVERFLOW
 
 
@@ -74,13 +75,15 @@ class NeighbourLists:
         self.margin_now = 0.0
         self.fast_allowance = 0.0
 
-    def _configure_lists(self, d_min, periodic=False):
-        """The margin's range for beads of smallest diameter d_min, the first lists the widest;
-        the fast beads' allowance (none with a periodic axis: a wrapped search visits at most
-        three cells along it, so no pair may reach farther than a cell)."""
+    def _configure_lists(self, d_min, d_max, periodic=False):
+        """The margin's range for beads of diameters d_min to d_max, the first lists the widest;
+        the fast beads' allowance: none with a periodic axis (a wrapped search visits at most
+        three cells along it, so no pair may reach farther than a cell) or with d_max above
+        FAST_SIZES d_min (a large bead among small ones would list too many)."""
         self.margin_range = (LIST_MARGIN_MIN * d_min, LIST_MARGIN * d_min)
         self.margin_now = self.margin_range[1]
-        self.fast_allowance = FAST_ALLOWANCE * d_min if not periodic else 0.0
+        fast = not periodic and d_max <= FAST_SIZES * d_min
+        self.fast_allowance = FAST_ALLOWANCE * d_min if fast else 0.0
         self.margin[None] = self.margin_now
 
     @ti.func

@@ -88,7 +88,7 @@ class DEM(BeadState, Cells, NeighbourLists, Forces, Integration, Guards):
             raise ValueError(f"walls {both} lie on periodic axes")
         d_min = d_max if d_min is None else d_min
         self.skin[None] = SKIN * d_min
-        self._configure_lists(d_min, periodic=any(per))
+        self._configure_lists(d_min, d_max, periodic=any(per))
         self.d_max[None] = d_max
         self._configure_cells(box, cell_reach(d_max, d_min), per)
         self.gravity[None] = list(gravity)
