@@ -209,10 +209,12 @@ def test_list_margin_does_not_change_the_bits(model):
         np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
 
 
-def _fast_and_slow(m):
+def _fast_and_slow(m, pushed=False):
     """The cluster spread to a pitch of 1.4 d (no contacts), every other bead (by pid) moving
     at 5 times the speed that calls it fast (FAST_STEPS dt |v| > the slow allowance), the others
-    at rest; the widest slow margin."""
+    at rest; the widest slow margin. pushed: every fourth bead at rest (pid 1, 5, 9, ...) is
+    given a force that calls it fast by its acceleration alone (|F|/m tau^2 / 2 = 5 times the
+    slow allowance, tau = FAST_STEPS dt). Returns the positions, radii and allowances."""
     from dpib_taichi.physics.dem.constants import FAST_STEPS
     d = m.dem
     pos, _, _, r = _cluster()
@@ -227,18 +229,27 @@ def _fast_and_slow(m):
     d.load(pos, vel, np.zeros((N, 3)), r, density=GLASS["density"], pid=np.arange(N, dtype=np.int32))
     d.prime(m.dt)
     m.step_index = 0
-    return pos, r, np.where(np.arange(N) % 2 == 0, d.fast_allowance, a_slow)
+    fast = np.arange(N) % 2 == 0
+    if pushed:
+        tau = FAST_STEPS * m.dt
+        f = d.f.to_numpy()
+        mass = d.mass.to_numpy()[:N]
+        up = np.arange(N) % 4 == 1
+        f[:N][up] = [0.0, 0.0, 1.0] * (10.0 * a_slow * mass[up] / tau ** 2)[:, None]
+        d.f.from_numpy(f)
+        fast |= up
+    return pos, r, np.where(fast, d.fast_allowance, a_slow)
 
 
 def test_fast_beads_lists_are_the_brute_force_lists(model):
     """A bead that would move its slow allowance (half the margin) within FAST_STEPS steps gets
     the fast allowance (FAST_ALLOWANCE d_min): the lists hold exactly the pairs with
     |x_i - x_j| < R_i + R_j + a_i + a_j (brute force over all pairs, the allowances computed
-    here from the speeds), including pairs of two fast beads two binning cells apart along an
-    axis, which the 27 cells around the owner's do not reach."""
+    here from the speeds and forces), including pairs of two fast beads two binning cells
+    apart along an axis, which the 27 cells around the owner's do not reach."""
     m, _ = model
     d = m.dem
-    pos, r, allow = _fast_and_slow(m)
+    pos, r, allow = _fast_and_slow(m, pushed=True)
     d.rebuild_lists(m.dt)
     n = d.n[None]
     np.testing.assert_array_equal(d.allow.to_numpy()[:n], allow)
@@ -256,28 +267,32 @@ def test_fast_beads_lists_are_the_brute_force_lists(model):
     assert far > 0  # pairs beyond the 27 cells around the owner's were found
     fast_pairs = sum(1 for i in range(0, n, 2) for j in range(i + 2, n, 2) if dist[i, j] < reach[i, j])
     slow_reach = r[:, None] + r[None, :] + d.margin_now
-    assert fast_pairs > (dist < slow_reach)[::2, ::2].sum() / 2  # the fast beads reach farther
+    assert fast_pairs > np.triu(dist < slow_reach, 1)[::2, ::2].sum()  # the fast beads reach farther
 
 
 def test_fast_beads_do_not_change_the_bits(model):
     """The fast beads' allowance changes which pairs are listed and when the lists are rebuilt,
-    never which pairs touch: with and without it, and with lists built afresh at every step
-    (the reference: no rule decides when), the same bits over 80 steps of the spread cluster
-    of _fast_and_slow, whose fast beads run into the others (new contacts)."""
+    never which pairs touch: with and without it, in fused steps (DEM.advance, the drift inside
+    the force kernel), and with lists built afresh at every step (the reference: no rule
+    decides when), the same bits over 80 steps of the spread cluster of _fast_and_slow, whose
+    fast beads run into the others (new contacts)."""
     from dpib_taichi.physics.dem.constants import REBUILD_ASKED
     m, _ = model
     d = m.dem
     keep = d.fast_allowance
     runs, fast, builds = [], [], []
-    for a_fast, every in ((keep, False), (0.0, False), (keep, True)):
+    for a_fast, how in ((keep, "step"), (0.0, "step"), (keep, "every"), (keep, "fused")):
         _fast_and_slow(m)
         d.fast_allowance = a_fast
         seen, b0, held = 0, d.builds, 0
-        for _ in range(80):
-            if every:
+        for _ in range(80 if how != "fused" else 8):
+            if how == "every":
                 d.rebuild[None] = REBUILD_ASKED
             b = d.builds
-            m.step()
+            if how == "fused":
+                d.advance(m.dt, 10)  # (the drift inside the force kernel tests the allowances)
+            else:
+                m.step()
             if d.builds > b:
                 seen += int((d.allow.to_numpy()[:N] > 0.5 * d.margin_now).sum())
         held = int(d.state()["hist_n"].sum())  # pairs in contact (with tangential history)
@@ -285,9 +300,10 @@ def test_fast_beads_do_not_change_the_bits(model):
         builds.append(d.builds - b0)
         runs.append({k: _by_pid(d, k) for k in ("x", "v", "w", "f", "t")})
     d.fast_allowance = keep
-    assert fast[0] > 0 == fast[1] and builds[2] == 80 > builds[0] and held > 10
+    assert fast[0] > 0 == fast[1] and fast[3] > 0 and builds[2] == 80 > builds[0] and held > 10
     for k in runs[0]:
         np.testing.assert_array_equal(runs[2][k], runs[0][k], err_msg=k)
+        np.testing.assert_array_equal(runs[3][k], runs[0][k], err_msg=k)
     for k in runs[0]:
         np.testing.assert_array_equal(runs[0][k], runs[1][k], err_msg=k)
 

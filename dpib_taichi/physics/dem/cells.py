@@ -2,11 +2,11 @@
 counting sort of beads into cells with its exclusive scan, and the periodic nearest image.
 
 Cells. The box is cut into grid = max(1, floor(L / reach)) cells per axis, reach = d_max +
-LIST_MARGIN d_min (constants.cell_reach: the farthest a listed pair can be apart), the axis of
-most cells halved while there are more than the cell capacity; inv_h = grid / L. A bead at x
-is in the cell cc = clamp(floor(x inv_h), 0, grid - 1), so every pair a list needs lies in
-the 27 cells around the owner's, unless a fast bead's allowance reaches farther (lists.py: its
-search then takes the cells within its reach, cell_span).
+LIST_MARGIN d_min (constants.cell_reach: the farthest two slow beads can be apart and be
+listed), the axis of most cells halved while there are more than the cell capacity; inv_h =
+grid / L. A bead at x is in the cell cc = clamp(floor(x inv_h), 0, grid - 1), so every pair a
+list needs lies in the 27 cells around the owner's, unless a fast bead's allowance reaches
+farther (lists.py: the search takes the cells within the farthest reach, cell_span).
 
 Periodic sides (only in a DEM built with periodic=True; nothing of this is compiled otherwise).
 The axes named at configure() (x and/or y) have no faces: a pair vector takes the nearest

@@ -6,8 +6,8 @@ Importing this module imports no Taichi, so the scene schema and loader can use 
 from ...constants import FACES  # noqa: F401  (the DEM's wall order is the box's face order)
 
 SKIN = 0.1   # contact-detection skin, fraction of the smallest diameter (laws.contact_window)
-LIST_MARGIN = 0.3  # neighbour lists reach at most this far beyond contact, fraction of the smallest diameter
-LIST_MARGIN_MIN = 0.1  # ... and at least this far (DEM.adapt_margin chooses in between)
+LIST_MARGIN = 0.3  # the margin (twice a slow bead's allowance, lists.py) at most, fraction of the smallest diameter
+LIST_MARGIN_MIN = 0.1  # ... and at least (DEM.adapt_margin chooses in between)
 MARGIN_SHORT, MARGIN_LONG, MARGIN_STEP = 20, 50, 1.25  # lists outlived within SHORT steps: widen by STEP
 # fast beads (lists.py): a bead that would move its slow allowance (half the margin) within
 # FAST_STEPS steps, by |vp| tau + |F/m| tau^2 / 2 with tau = FAST_STEPS dt, is given the
@@ -19,7 +19,7 @@ FAST_ALLOWANCE = 0.3
 # 21 within a gap of 2 FAST_ALLOWANCE d_min at d_max = 1.5 d_min, 28 at 2 d_min
 FAST_SIZES = 1.5
 # what set the rebuild flag (bits): a slow bead, a fast bead moved past its allowance; asked for
-# (a reorder, beads taken out); DEM.adapt_margin widens the margin only on a slow bead's
+# (a reorder, beads taken out); DEM.adapt_margin widens the margin only when a slow bead set it
 REBUILD_SLOW, REBUILD_FAST, REBUILD_ASKED = 1, 2, 4
 # right after a build every pair within SKIN of contact is listed (the window test's reach)
 assert SKIN <= LIST_MARGIN_MIN <= LIST_MARGIN
@@ -27,7 +27,8 @@ NEIGHBOURS = 32  # neighbour-list entries per bead
 
 
 def cell_reach(d_max: float, d_min: float) -> float:
-    """Smallest binning cell (m): the largest pair distance a neighbour list must see."""
+    """Smallest binning cell (m): the farthest a pair of slow beads (margin at most LIST_MARGIN
+    d_min) can be apart and be listed; the fast beads' search reaches past it (lists.py)."""
     return d_max + LIST_MARGIN * d_min
 
 

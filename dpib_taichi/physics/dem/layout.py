@@ -47,7 +47,8 @@ def list_fields(N: int, S: int, NB: int, scan=SCAN_BLOCKS_CPU) -> list:
     lists own_start, pair_j, pair_owner, rpos, pair_dt, pair_sm (sqrt(m_eff)), the reverse
     index rev_n, rev_fill, rev_start, rev and the scan scratch bead_block, the inbox of forces
     and torques on partners, x_ref (positions at the last build) beside allow (how far each bead
-    may move before the lists are rebuilt), rebuild and margin."""
+    may move before the lists are rebuilt), the build's largest radius and allowance r_big,
+    a_big, rebuild and margin."""
     P = N * PAIRS_PER_BEAD
     return [Field("hist_n", "i32", (N,)), Field("hist_pid", "i32", (N, S)), Field("hist_dt", "low", (N, S), 3),
             Field("nbr_n", "i32", (N,)), Field("nbr", "i32", (N, NB)), Field("own_start", "i32", (N + 1,)),
@@ -55,7 +56,8 @@ def list_fields(N: int, S: int, NB: int, scan=SCAN_BLOCKS_CPU) -> list:
             Field("pair_dt", "low", (P,), 3), Field("pair_sm", "low", (P,)), Field("rev_n", "i32", (N,)),
             Field("rev_fill", "i32", (N,)), Field("rev_start", "i32", (N + 1,)),
             Field("rev", "i32", (P,)), Field("inbox", "low", (P,), 6),
-            Field("x_ref", "real", (N,), 3, "ref"), Field("allow", "real", (N,), 0, "ref"), Field("rebuild", "i32", ()),
+            Field("x_ref", "real", (N,), 3, "ref"), Field("allow", "real", (N,), 0, "ref"),
+            Field("r_big", "real", ()), Field("a_big", "real", ()), Field("rebuild", "i32", ()),
             Field("margin", "real", ())] + scan_fields("bead_block", N, scan)
 
 

@@ -5,7 +5,8 @@ springs across a list build, a reorder and a checkpoint.
 Lists. A pair (i, j) is listed once, by the bead of lower pid (its owner), when
 |x_i - x_j| < R_i + R_j + a_i + a_j (a: each bead's allowance, below), its partners in pid
 order (build_neighbours, from the cells of bin(): the cells within R_i + R_max + a_i + a_max
-of x_i, the 27 around its own unless fast beads reach farther). The rows are packed (CSR):
+of x_i, the largest radius and allowance of the build; the 27 around its own unless fast beads
+reach farther). The rows are packed (CSR):
 i's pairs are the entries e in [own_start[i], own_start[i + 1]), each with its partner
 pair_j[e], its inbox position rpos[e], the pair's tangential displacement pair_dt[e] (zero: no
 history) and sqrt(m_eff) pair_sm[e]. The reverse lists tell each bead j which owners list it:
@@ -28,7 +29,8 @@ all, lists lasting 11.1 steps at 5.11 pairs per bead; with fast beads (11-19% of
 20.0 steps at 4.48 pairs per bead. Without a periodic axis only (a wrapped search visits
 three cells along it), and for d_max <= FAST_SIZES d_min (the rows' capacity). The forces do
 not depend on the allowances (every pair that can touch within the window is listed), so they
-change the speed only, never the bits.
+change the speed only, never the bits; but a fast bead's row is longer, so a bed near a row's
+capacity (NEIGHBOURS) may stop with the list-overflow message where slow allowances would not.
 
 History. Between builds a pair's tangential displacement d_t lives in the owner's list entry
 (the partner holds no copy; its d_t is the negative), read and rewritten in sequence by the
@@ -40,10 +42,10 @@ than slots sets F_OVERFLOW and stops the run. hist_in_lists (host) says whether 
 entries hold the history (then the slots are stale).
 
 Fields: nbr_n, nbr (the build's unpacked rows), own_start, pair_j, pair_owner, rpos, pair_dt,
-pair_sm, rev_n, rev_fill, rev_start, bead_block, rev, inbox, x_ref, allow,
+pair_sm, rev_n, rev_fill, rev_start, bead_block, rev, inbox, x_ref, allow, r_big, a_big,
 rebuild (bits: REBUILD_SLOW, _FAST, _ASKED), margin; hist_n, hist_pid, hist_dt.
-build_neighbours reads x, vp, f, radius, inv_mass, pid, margin, d_max, the cells, hist_n,
-hist_pid, hist_dt; writes the list fields, allow, x_ref, rebuild, flags. history_to_slots reads own_start, pair_j, pair_dt, pid;
+build_neighbours reads x, vp, f, radius, inv_mass, pid, margin, the cells, hist_n, hist_pid,
+hist_dt; writes the list fields, allow, r_big, a_big, x_ref, rebuild, flags. history_to_slots reads own_start, pair_j, pair_dt, pid;
 writes hist_n, hist_pid, hist_dt, flags.
 """
 
@@ -106,8 +108,8 @@ class NeighbourLists:
         (radius 0, park_escaped) are listed with nobody. The inbox is cleared.
         Each new entry takes its pair's tangential displacement from the owner's slots
         (history_to_slots() must have run since the last force evaluation; zero when none).
-        Reads x, vp, f, radius, inv_mass, pid, margin, d_max, cells, hist_n, hist_pid, hist_dt;
-        writes allow, nbr_n, nbr, own_start, pair_j, pair_owner, pair_dt, pair_sm, rpos, rev_n,
+        Reads x, vp, f, radius, inv_mass, pid, margin, cells, hist_n, hist_pid, hist_dt;
+        writes allow, r_big, a_big, nbr_n, nbr, own_start, pair_j, pair_owner, pair_dt, pair_sm, rpos, rev_n,
         rev_fill, rev_start, bead_block, rev, inbox, x_ref, rebuild, flags.
         """
         g = self.grid[None]
@@ -115,6 +117,8 @@ class NeighbourLists:
         NB = ti.static(self.max_neighbours)
         P = ti.static(self.pair_capacity)
         n = self.n[None]
+        self.r_big[None] = 0.0
+        self.a_big[None] = 0.0
         for i in range(n):
             self.rev_n[i] = 0
             self.rev_fill[i] = 0
@@ -125,8 +129,9 @@ class NeighbourLists:
                 if go > a_slow:
                     a_i = a_fast
             self.allow[i] = a_i
-        a_max = a_fast if tau > 0.0 else a_slow
-        r_max = 0.5 * self.d_max[None]
+            ti.atomic_max(self.r_big[None], self.radius[i])  # (the beads' own, whatever d_max says)
+            ti.atomic_max(self.a_big[None], a_i)
+        r_max, a_max = self.r_big[None], self.a_big[None]
         f = self.fast_axis[None]  # one-hot: the axis along which cells are consecutive
         gf = g.dot(f)
         fa = 0 * f[0] + 1 * f[1] + 2 * f[2]
@@ -139,8 +144,8 @@ class NeighbourLists:
         for i in range(n):
             xi, ri, pi, a_i = self.x[i], self.radius[i], self.pid[i], self.allow[i]
             cnt = 0
-            # the cells within the farthest reach of i's pairs (R_i + R_max + a_i + a_max; 27
-            # cells around i's at most, unless i or its partners are fast), as columns along
+            # the cells within the farthest reach of i's pairs (R_i + R_max + a_i + a_max: 27
+            # cells around i's at most, unless fast beads reach farther), as columns along
             # the fast axis: a column's cells are consecutive in the cell order, so (without a
             # wrap along the fast axis) their beads are one range of cell_list; the row is
             # sorted by pid below, so the order of the search does not matter
