@@ -189,8 +189,8 @@ class Intruder:
     def kick_drift(self, dt: float):
         """V += (dt/2) A, Omega += (dt/2) alpha (free only); X += dt V (free, prescribed);
         vp = V + (dt/2) A, wp likewise. Reads f_contact, t_contact, f_fluid, t_fluid, v, w;
-        writes v, w, x, vp, wp. (The DEM's intruder_contacts takes the same steps in its own
-        launch when it runs fused: DEM.advance.)"""
+        writes v, w, x, vp, wp. (The DEM's force kernel takes the same steps after the intruder's
+        contact sum when it runs fused: DEM.advance.)"""
         self._kick_drift(dt)
 
     @ti.kernel

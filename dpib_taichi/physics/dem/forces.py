@@ -31,10 +31,11 @@ Intruder (only when the DEM is built with one; nothing is allocated or compiled 
 Each bead tests its distance to the intruder's centre in pass 1 and, in contact, keeps its own
 history int_dt (by memory index, permuted with the beads: a bead touches one intruder) and
 writes the reaction (-F, and the torque (R_I n) x (-F_t) about the intruder's centre) to
-c_f, c_t. intruder_contacts() sums those in fixed blocks of memory indices, level by level
-(reduce_blocks: one level on the CPU, two on a GPU), and the last level serially, so F_contact
-is a reduction in a fixed order (the same bits for any thread count), and adds the
-intruder-wall contacts.
+c_f, c_t. After pass 2, forces() sums those in fixed blocks of memory indices, level by level
+(reduce_blocks: one level on the CPU, two on a GPU), and the last level on one thread, so
+F_contact is a reduction in a fixed order (the same bits for any thread count), and adds the
+intruder-wall contacts (_intruder_contacts: in the same launch, which costs about as much as
+the sum itself on the CPU).
 
 Fields: wall_dt, wall_mask (bead-wall history by memory index; bit wl of wall_mask: wall_dt[i,
 wl] may be nonzero), gravity, wall_on, law, skin (run-time values); int_dt, c_on, c_f, c_t,
@@ -42,10 +43,10 @@ blk_f, blk_t, int_wall_dt, int_overlap (with an intruder).
 forces reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt,
 pair_sm, wall_dt, wall_mask, rev_start, rev_n, inbox (and f_ext, the intruder's
 state, int_dt, c_on); writes pair_dt, inbox, f, t, wall_dt, wall_mask, max_overlap, flags
-(and int_dt, c_on, c_f, c_t; v, w with a kick, see forces()).
-intruder_contacts reads c_on, c_f, c_t, the intruder's x, v, w, vp, wp, int_wall_dt, box,
-wall_on (and f_fluid, t_fluid with a kick); writes blk_f, blk_t, int_wall_dt, the intruder's
-f_contact, t_contact, int_overlap, flags (and its v, w, x, vp, wp with a kick).
+(and int_dt, c_on, c_f, c_t; v, w with a kick, see forces()); with an intruder, its contact
+sum also reads the intruder's x, v, w, vp, wp, int_wall_dt, box, wall_on (and f_fluid, t_fluid
+with a kick) and writes blk_f, blk_t, int_wall_dt, the intruder's f_contact, t_contact,
+int_overlap, flags (and its v, w, x, vp, wp with a kick).
 """
 
 import taichi as ti
@@ -94,6 +95,8 @@ class Forces:
 
         Each own entry's tangential displacement is read and rewritten in place (zero when
         the pair does not touch); more own contacts than history slots set the overflow flag.
+        With an intruder, then its contact sum, and with kick >= 1 its kicks
+        (_intruder_contacts).
 
         Reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt, pair_sm,
         wall_dt, wall_mask, rev_start, rev_n, inbox (and x_ref, allow, margin with kick = 2);
@@ -240,6 +243,8 @@ class Forces:
                 self.w[i] = ti.cast(self.w[i] + 0.5 * dt * ti_ * self.inv_inertia[i], self.w.dtype)
                 if kick == 2:  # the next step's first half kick and drift (advance())
                     self._kick_drift_bead(i, dt, half_margin)
+        if ti.static(self.has_body):
+            self._intruder_contacts(dt, kick)
 
     @ti.func
     def _bead_intruder(self, i, p, xi, vi, wi, vpi, wpi, ri, inv_mi, skin, dt):
@@ -290,11 +295,12 @@ class Forces:
             self.c_on[i] = on
         return f_b, t_b, worst
 
-    @ti.kernel
-    def intruder_contacts(self, dt: float, kick: ti.i32):
-        """F_contact, T_contact on the intruder: the bead reactions summed level by level in
-        blocks of reduce_blocks (consecutive memory indices, then consecutive blocks), the last
-        level's sums on one thread, plus the intruder-wall contacts. With kick >= 1 the
+    @ti.func
+    def _intruder_contacts(self, dt, kick):
+        """The end of forces(): F_contact, T_contact on the intruder, the bead reactions
+        summed level by level in blocks of reduce_blocks (consecutive memory indices, then
+        consecutive blocks), the last level's sums on one thread, plus the intruder-wall
+        contacts. With kick >= 1 the
         intruder's second half kick follows (Intruder.kick), with kick = 2 also the next step's
         first half kick and drift (Intruder.kick_drift; DEM.advance), on the same thread.
         Reads c_on, c_f, c_t, body x, v, w, vp, wp, int_wall_dt, box, walls (and with kick the
@@ -321,7 +327,8 @@ class Forces:
                 out_t[b] = st
             m = nb
         last_f, last_t = ti.static(self.blk_f[-1], self.blk_t[-1])
-        for _ in range(1):  # serial
+        ti.loop_config(serialize=True)
+        for _ in range(1):  # on one thread
             B = self.body
             sf = ti.Vector([0.0, 0.0, 0.0])
             st = ti.Vector([0.0, 0.0, 0.0])

@@ -9,7 +9,7 @@ written with integer atomic minima, so its value does not depend on the thread c
     F_NAN         a non-finite position, velocity or angular velocity (check_state)
     F_ESCAPE      a bead outside the box through a wall face (check_state)
     F_NEIGHBOURS  a bead's list row full (its pid), or the pair store full (-1) (build_neighbours)
-    F_INTRUDER    one of the codes I_NAN, I_ESCAPE, I_OVERLAP (check_state, intruder_contacts)
+    F_INTRUDER    one of the codes I_NAN, I_ESCAPE, I_OVERLAP (check_state, forces)
 
 The run driver reads them every few steps and stops the run on any.
 

@@ -43,9 +43,8 @@ class Integration:
     def advance(self, dt: float, k: int):
         """k steps, the same arithmetic as k calls of step() (the same bits), fused: the first
         half kick and drift of each step after the first are taken by the previous step's
-        force kernel (forces(dt, 2)), and the intruder's by the previous step's contact sum
-        (intruder_contacts(dt, 2)), so each step sweeps the beads once less and launches
-        fewer kernels. The reordering is exact: the beads' kick and drift read the beads'
+        force kernel (forces(dt, 2)), and the intruder's after that kernel's contact sum, so
+        each step sweeps the beads once less and launches fewer kernels. The reordering is exact: the beads' kick and drift read the beads'
         forces only (the intruder's contacts are in them), the intruder's its own forces, and
         both are done before the next step's lists and forces. Between the calls of a run
         nothing may read or change the state (it is mid-step there); after it, the state is
@@ -60,8 +59,6 @@ class Integration:
             kick = 2 if s < k - 1 else 1
             self._lists_for_step(dt)
             self.forces(dt, kick)
-            if body is not None:
-                self.intruder_contacts(dt, kick)
 
     @ti.kernel
     def predict_static(self):
@@ -80,8 +77,6 @@ class Integration:
         self.predict_static()
         self.rebuild_lists()
         self.forces(0.0, 0)
-        if self.body is not None:
-            self.intruder_contacts(0.0, 0)
 
     @ti.kernel
     def kick_drift(self, dt: float):
