@@ -34,8 +34,8 @@ writes the reaction (-F, and the torque (R_I n) x (-F_t) about the intruder's ce
 c_f, c_t. After pass 2, forces() sums those in fixed blocks of memory indices, level by level
 (reduce_blocks: one level on the CPU, two on a GPU), and the last level on one thread, so
 F_contact is a reduction in a fixed order (the same bits for any thread count), and adds the
-intruder-wall contacts (_intruder_contacts: in the same launch, which costs about as much as
-the sum itself on the CPU).
+intruder-wall contacts (_intruder_contacts, in the same launch: as a kernel of its own, its
+launch cost about as much as the sum on the CPU).
 
 Fields: wall_dt, wall_mask (bead-wall history by memory index; bit wl of wall_mask: wall_dt[i,
 wl] may be nonzero), gravity, wall_on, law, skin (run-time values); int_dt, c_on, c_f, c_t,
