@@ -95,7 +95,7 @@ class Forces:
 
         Each own entry's tangential displacement is read and rewritten in place (zero when
         the pair does not touch); more own contacts than history slots set the overflow flag.
-        With an intruder, then its contact sum, and with kick >= 1 its kicks
+        With an intruder, its contact sum follows, and with kick >= 1 its kicks
         (_intruder_contacts).
 
         Reads x, v, w, vp, wp, radius, mass, inv_mass, pid, own_start, pair_j, rpos, pair_dt, pair_sm,
@@ -300,9 +300,9 @@ class Forces:
         """The end of forces(): F_contact, T_contact on the intruder, the bead reactions
         summed level by level in blocks of reduce_blocks (consecutive memory indices, then
         consecutive blocks), the last level's sums on one thread, plus the intruder-wall
-        contacts. With kick >= 1 the
-        intruder's second half kick follows (Intruder.kick), with kick = 2 also the next step's
-        first half kick and drift (Intruder.kick_drift; DEM.advance), on the same thread.
+        contacts. With kick >= 1 the intruder's second half kick follows (Intruder.kick), with
+        kick = 2 also the next step's first half kick and drift (Intruder.kick_drift;
+        DEM.advance), on the same thread.
         Reads c_on, c_f, c_t, body x, v, w, vp, wp, int_wall_dt, box, walls (and with kick the
         body's f_fluid, t_fluid); writes blk_f, blk_t, int_wall_dt, body.f_contact,
         body.t_contact, int_overlap, flags (and with kick the body's v, w; x, vp, wp with

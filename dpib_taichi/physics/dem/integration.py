@@ -44,11 +44,11 @@ class Integration:
         """k steps, the same arithmetic as k calls of step() (the same bits), fused: the first
         half kick and drift of each step after the first are taken by the previous step's
         force kernel (forces(dt, 2)), and the intruder's after that kernel's contact sum, so
-        each step sweeps the beads once less and launches fewer kernels. The reordering is exact: the beads' kick and drift read the beads'
-        forces only (the intruder's contacts are in them), the intruder's its own forces, and
-        both are done before the next step's lists and forces. Between the calls of a run
-        nothing may read or change the state (it is mid-step there); after it, the state is
-        that of step()."""
+        each step sweeps the beads once less and launches fewer kernels. The reordering is
+        exact: the beads' kick and drift read the beads' forces only (the intruder's contacts
+        are in them), the intruder's its own forces, and both are done before the next step's
+        lists and forces. Between the calls of a run nothing may read or change the state (it
+        is mid-step there); after it, the state is that of step()."""
         if k <= 0:
             return
         body = self.body
